@@ -1,0 +1,378 @@
+//! # config: presets and their validation
+//!
+//! Users start from the TOML presets in `config/presets/` (the 1-DOF arm of section
+//! 3.2, the JTM10 linear motor, the Faraman-AT2 stand-in). Loading is two-staged as in
+//! every careful real-time code base: serde reads the text into [`raw`] structs that
+//! refuse unknown keys, then [`validate`] checks every value and produces the `Copy`
+//! runtime parameters ([`Preset`]) before any loop starts. Every error names the file,
+//! the key, the value and what is allowed.
+//!
+//! `--set key=value` overrides ([`apply_override`]) edit the TOML tree before stage one,
+//! so an override is validated exactly like the file.
+
+pub mod raw;
+mod validate;
+
+use std::path::Path;
+
+pub use validate::validate;
+
+use hal::{CommandMode, EncoderSpec, MAX_AXES};
+
+/// The presets shipped with the service, embedded so that the binaries run without any
+/// file. The first is the default.
+pub const EMBEDDED: [(&str, &str); 2] = [
+    ("pendulum", include_str!("../presets/pendulum.toml")),
+    ("jtm10", include_str!("../presets/jtm10.toml")),
+];
+
+/// A start-up error. Each says where (file, key), what (value) and what is allowed.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        file: String,
+        source: std::io::Error,
+    },
+    #[error("{file}: not valid TOML: {message}")]
+    Syntax { file: String, message: String },
+    #[error("{file}: key `{key}`: {message}")]
+    Schema {
+        file: String,
+        key: String,
+        message: String,
+    },
+    #[error("{file}: key `{key}` = {value}: {allowed}")]
+    Invalid {
+        file: String,
+        key: String,
+        value: String,
+        allowed: String,
+    },
+    #[error("--set {arg}: {message}")]
+    Override { arg: String, message: String },
+}
+
+/// The law a run uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LawKind {
+    /// Eq. (9).
+    Tdc,
+    /// Eq. (28)-(29).
+    Tdcsa,
+    /// Eq. (17)-(18), (30)-(31).
+    Tdcge,
+}
+
+impl LawKind {
+    pub const ALLOWED: &'static str = "one of \"tdc\", \"tdcsa\", \"tdcge\"";
+
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "tdc" => Some(Self::Tdc),
+            "tdcsa" => Some(Self::Tdcsa),
+            "tdcge" => Some(Self::Tdcge),
+            _ => None,
+        }
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Tdc => "tdc",
+            Self::Tdcsa => "tdcsa",
+            Self::Tdcge => "tdcge",
+        }
+    }
+}
+
+/// Whether an axis moves in rad or in m.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AxisKind {
+    Rotary,
+    Linear,
+}
+
+impl AxisKind {
+    /// Display unit and the factor from SI to it.
+    pub const fn display(self) -> (&'static str, f64) {
+        match self {
+            Self::Rotary => ("deg", 180.0 / core::f64::consts::PI),
+            Self::Linear => ("mm", 1000.0),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisParams {
+    pub name: [u8; 16],
+    pub kind: AxisKind,
+    pub encoder: EncoderSpec,
+    pub command_limit: f64,
+}
+
+impl AxisParams {
+    pub fn name(&self) -> &str {
+        let end = self
+            .name
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.name.len());
+        core::str::from_utf8(&self.name[..end]).unwrap_or("?")
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveParams {
+    pub mode: CommandMode,
+    pub axes: usize,
+    pub axis: [AxisParams; MAX_AXES],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointGains {
+    pub mbar: f64,
+    pub k_d: f64,
+    pub k_p: f64,
+    pub k_ge: f64,
+    pub k_sa: f64,
+    pub phi: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerParams {
+    pub period_s: f64,
+    pub duration_s: f64,
+    pub evaluate_from_s: f64,
+    pub law: LawKind,
+    pub lowpass_cutoff_rad_s: Option<f64>,
+    pub joint: [JointGains; MAX_AXES],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrajectoryKind {
+    /// θd = A sin(ωt), eq. (21).
+    Sine,
+    /// θd = A (1 − e^(−ωt)) sin(ωt), eq. (26) and (32).
+    RampedSine,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryParams {
+    pub kind: TrajectoryKind,
+    pub omega_rad_s: f64,
+    /// SI (rad or m), the same for every joint.
+    pub amplitude: f64,
+    pub home: [f64; MAX_AXES],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrictionParams {
+    pub coulomb: f64,
+    pub stiction: f64,
+    pub viscous: f64,
+    pub stribeck_velocity: f64,
+}
+
+impl FrictionParams {
+    pub const NONE: Self = Self {
+        coulomb: 0.0,
+        stiction: 0.0,
+        viscous: 0.0,
+        stribeck_velocity: 0.0,
+    };
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PlantModel {
+    /// The 1-DOF arm of section 3.2: a point mass on a massless rod, gravity.
+    Pendulum {
+        mass_kg: f64,
+        length_m: f64,
+        gravity_m_s2: f64,
+    },
+    /// The JTM10 linear motor, eq. (25).
+    Jtm10 {
+        mass_kg: f64,
+        force_constant_n_per_a: f64,
+        resistance_ohm: f64,
+        back_emf_v_s_per_m: f64,
+    },
+}
+
+impl PlantModel {
+    /// The true inertia seen by the command, in command unit per joint acceleration,
+    /// where it is a constant: the M of the stability bound 0 < M̄ < 2M.
+    pub fn command_inertia(&self) -> Option<f64> {
+        match *self {
+            Self::Pendulum {
+                mass_kg, length_m, ..
+            } => Some(mass_kg * length_m * length_m),
+            Self::Jtm10 {
+                mass_kg,
+                force_constant_n_per_a,
+                resistance_ohm,
+                ..
+            } => Some(mass_kg * resistance_ohm / force_constant_n_per_a),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantParams {
+    pub model: PlantModel,
+    pub substep_s: f64,
+    pub seed: u64,
+    pub noise_counts: f64,
+    pub initial_position: [f64; MAX_AXES],
+    pub friction: [FrictionParams; MAX_AXES],
+}
+
+/// A validated preset: everything a run needs, `Copy`, no heap.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Preset {
+    pub name: [u8; 32],
+    pub drive: DriveParams,
+    pub controller: ControllerParams,
+    pub trajectory: TrajectoryParams,
+    pub plant: PlantParams,
+}
+
+impl Preset {
+    pub fn name(&self) -> &str {
+        let end = self
+            .name
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.name.len());
+        core::str::from_utf8(&self.name[..end]).unwrap_or("?")
+    }
+
+    pub fn axes(&self) -> usize {
+        self.drive.axes
+    }
+}
+
+/// Where a preset's text comes from.
+#[derive(Debug, Clone)]
+pub struct Source {
+    /// Shown in every error: a path or `<embedded NAME>`.
+    pub label: String,
+    pub text: String,
+}
+
+impl Source {
+    pub fn file(path: &Path) -> Result<Self, ConfigError> {
+        let label = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: label.clone(),
+            source,
+        })?;
+        Ok(Self { label, text })
+    }
+
+    /// An embedded preset by name (see [`EMBEDDED`]).
+    pub fn embedded(name: &str) -> Option<Self> {
+        EMBEDDED
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(n, t)| Self {
+                label: format!("<embedded {n}>"),
+                text: (*t).to_owned(),
+            })
+    }
+}
+
+/// Parses, applies `key=value` overrides, and validates.
+pub fn load(source: &Source, overrides: &[String]) -> Result<Preset, ConfigError> {
+    let raw = parse(source, overrides)?;
+    validate(&raw, &source.label)
+}
+
+/// Stage one only: text and overrides into the raw schema.
+pub fn parse(source: &Source, overrides: &[String]) -> Result<raw::RawPreset, ConfigError> {
+    let file = &source.label;
+    let table: toml::Table = toml::from_str(&source.text).map_err(|e| ConfigError::Syntax {
+        file: file.clone(),
+        message: e.to_string(),
+    })?;
+    let mut root = toml::Value::Table(table);
+    for arg in overrides {
+        apply_override(&mut root, arg)?;
+    }
+    serde_path_to_error::deserialize(root).map_err(|e| ConfigError::Schema {
+        file: file.clone(),
+        key: e.path().to_string(),
+        message: e.inner().to_string(),
+    })
+}
+
+/// Applies one `dotted.key=value` override to a TOML tree. Array elements are
+/// addressed by index (`controller.joint.0.mbar` or `controller.joint[0].mbar`). The
+/// value is read as a TOML value (number, boolean, array, quoted string) or, failing
+/// that, as a bare string.
+pub fn apply_override(root: &mut toml::Value, arg: &str) -> Result<(), ConfigError> {
+    let err = |message: String| ConfigError::Override {
+        arg: arg.to_owned(),
+        message,
+    };
+    let (key, text) = arg
+        .split_once('=')
+        .ok_or_else(|| err("expected key=value".into()))?;
+    let key = key.trim();
+    let path: Vec<String> = key
+        .replace('[', ".")
+        .replace(']', "")
+        .split('.')
+        .map(str::to_owned)
+        .collect();
+    if path.iter().any(String::is_empty) {
+        return Err(err(format!("`{key}` is not a dotted key")));
+    }
+    let value = match toml::from_str::<toml::Table>(&format!("v = {}", text.trim())) {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or(toml::Value::String(text.to_owned())),
+        Err(_) => toml::Value::String(text.trim().to_owned()),
+    };
+    let (last, parents) = path.split_last().ok_or_else(|| err("empty key".into()))?;
+    let mut node = root;
+    let mut walked = String::new();
+    for part in parents {
+        if !walked.is_empty() {
+            walked.push('.');
+        }
+        walked.push_str(part);
+        node = step(node, part)
+            .ok_or_else(|| err(format!("`{walked}` does not exist in the preset")))?;
+    }
+    match node {
+        toml::Value::Table(t) => {
+            t.insert(last.clone(), value);
+        }
+        toml::Value::Array(a) => {
+            let i: usize = last
+                .parse()
+                .map_err(|_| err(format!("`{last}` is not an index")))?;
+            let len = a.len();
+            *a.get_mut(i)
+                .ok_or_else(|| err(format!("index {i} out of range (0..{len})")))? = value;
+        }
+        _ => return Err(err(format!("`{walked}` is a value, not a table"))),
+    }
+    Ok(())
+}
+
+fn step<'a>(node: &'a mut toml::Value, part: &str) -> Option<&'a mut toml::Value> {
+    match node {
+        toml::Value::Table(t) => t.get_mut(part),
+        toml::Value::Array(a) => a.get_mut(part.parse::<usize>().ok()?),
+        _ => None,
+    }
+}
+
+fn fixed_name<const N: usize>(s: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let n = s.len().min(N);
+    out[..n].copy_from_slice(&s.as_bytes()[..n]);
+    out
+}

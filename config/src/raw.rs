@@ -1,0 +1,161 @@
+//! Stage one: the TOML schema as written by people. Every table refuses unknown keys;
+//! units are in the key names. Nothing here is trusted until [`crate::validate`] has
+//! turned it into runtime parameters.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPreset {
+    /// A short name for reports ("pendulum", "jtm10", ...).
+    pub name: String,
+    pub drive: RawDrive,
+    pub controller: RawController,
+    pub trajectory: RawTrajectory,
+    pub plant: RawPlant,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDrive {
+    /// "voltage" or "torque".
+    pub mode: String,
+    pub axis: Vec<RawAxis>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawAxis {
+    pub name: String,
+    /// "rotary" (rad at the joint) or "linear" (m).
+    pub encoder: String,
+    /// Rotary: lines per motor revolution (read in quadrature: ×4 counts).
+    pub encoder_lines: Option<u32>,
+    /// Rotary: gear ratio between motor and joint.
+    pub gear_ratio: Option<f64>,
+    /// Linear: metres per count.
+    pub encoder_resolution_m: Option<f64>,
+    /// +1 or −1.
+    #[serde(default = "one")]
+    pub encoder_sign: f64,
+    /// Joint position at count zero, rad or m.
+    #[serde(default)]
+    pub encoder_offset: f64,
+    /// Width of the drive's counter, bits.
+    #[serde(default = "thirty_two")]
+    pub counter_bits: u32,
+    /// Largest command magnitude, in the drive's mode unit (V or N·m / N). The
+    /// controller saturates to it and the drive clamps to it.
+    pub command_limit: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawController {
+    pub period_s: f64,
+    /// Length of a run, s (the command line's `--duration-s` overrides it).
+    pub duration_s: f64,
+    /// Tracking statistics count from this time on, s (to leave out a start-up
+    /// transient).
+    #[serde(default)]
+    pub evaluate_from_s: f64,
+    /// "tdc", "tdcsa" or "tdcge".
+    pub law: String,
+    /// Optional first-order low-pass of eq. (23)-(24), cut-off in rad/s.
+    pub lowpass_cutoff_rad_s: Option<f64>,
+    pub joint: Vec<RawJointGains>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawJointGains {
+    /// M̄, command unit per (rad/s² or m/s²).
+    pub mbar: f64,
+    /// ω_n of the desired error dynamics eq. (4), rad/s (section 3.3, step 2).
+    pub natural_frequency_rad_s: f64,
+    /// ζ of the desired error dynamics.
+    pub damping_ratio: f64,
+    /// K_GE of the gradient estimator eq. (18), 1/s (TDCGE only).
+    #[serde(default)]
+    pub k_ge_per_s: f64,
+    /// K_SA of the switching action eq. (28), command unit (TDCSA only).
+    #[serde(default)]
+    pub k_sa: f64,
+    /// φ, the boundary-layer width of sat(s, φ) eq. (29), in units of s (rad/s or m/s).
+    #[serde(default)]
+    pub phi: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTrajectory {
+    /// "sine" (eq. 21) or "ramped-sine" (eq. 26, 32).
+    pub kind: String,
+    pub omega_rad_s: f64,
+    /// Amplitude for rotary axes, degrees.
+    pub amplitude_deg: Option<f64>,
+    /// Amplitude for linear axes, millimetres.
+    pub amplitude_mm: Option<f64>,
+    /// Centre of the motion per joint, rad or m (default: 0 for every joint).
+    pub home: Option<Vec<f64>>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlant {
+    /// "pendulum", "jtm10" or "rrr-arm".
+    pub model: String,
+    /// Integrator step, s; must divide the control period.
+    pub substep_s: f64,
+    /// Seed of the sensor noise.
+    #[serde(default)]
+    pub seed: u64,
+    /// Standard deviation of position noise before quantization, in counts.
+    #[serde(default)]
+    pub noise_counts: f64,
+    /// Initial joint positions, rad or m (default: the trajectory's start).
+    pub initial_position: Option<Vec<f64>>,
+    pub pendulum: Option<RawPendulum>,
+    pub jtm10: Option<RawJtm10>,
+    pub friction: Vec<RawFriction>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPendulum {
+    pub mass_kg: f64,
+    pub length_m: f64,
+    pub gravity_m_s2: f64,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawJtm10 {
+    pub mass_kg: f64,
+    pub force_constant_n_per_a: f64,
+    pub resistance_ohm: f64,
+    pub back_emf_v_s_per_m: f64,
+}
+
+/// Friction of one joint, at the joint (N·m or N; viscous per rad/s or m/s).
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFriction {
+    pub coulomb: f64,
+    /// Breakaway level; at least `coulomb`. Default: equal to `coulomb`.
+    pub stiction: Option<f64>,
+    #[serde(default)]
+    pub viscous: f64,
+    /// Stribeck velocity; 0 turns the Stribeck curve off (a step from stiction to
+    /// Coulomb at breakaway).
+    #[serde(default)]
+    pub stribeck_velocity: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn thirty_two() -> u32 {
+    32
+}

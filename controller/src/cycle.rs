@@ -1,0 +1,275 @@
+//! One control cycle: feedback → SI positions → reference → law → command → drive.
+//!
+//! [`Controller`] owns the law, the trajectory, the encoder decoders and a backend, and
+//! nothing else: no clock, no threads, no files. The runtime that calls
+//! [`Controller::cycle`] owns time; it passes a [`Clock`] only so that compute and
+//! exchange can be timed (a lockstep run passes [`NoClock`] and stays bit-for-bit
+//! reproducible). Nothing here allocates.
+
+use config::{AxisKind, Preset};
+use hal::message::{FAULT_LIMITED, FLAG_ENABLE};
+use hal::{
+    CommandMode, DriveBackend, DriveCommand, DriveFeedback, EncoderDecoder, HalError, MAX_AXES,
+};
+
+use crate::law::{LawOutput, TdcLaw};
+use crate::trajectory::Trajectory;
+
+/// A monotonic clock in ns, for timing only.
+pub trait Clock {
+    fn now_ns(&self) -> u64;
+}
+
+/// No clock: every reading is zero.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoClock;
+
+impl Clock for NoClock {
+    fn now_ns(&self) -> u64 {
+        0
+    }
+}
+
+/// Timing of one cycle, ns. Filled by the runtime; zero in lockstep.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CycleTiming {
+    /// Wake-up time minus the cycle's deadline (absolute clock).
+    pub wake_latency_ns: i64,
+    /// Reference and law.
+    pub compute_ns: u64,
+    /// Send the command and wait for the feedback.
+    pub exchange_ns: u64,
+    /// Wake-up to wake-up.
+    pub period_ns: u64,
+}
+
+/// Everything recorded about one cycle. `Copy`, fixed size.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CycleRecord {
+    pub cycle: u64,
+    pub t_s: f64,
+    pub reference: [f64; MAX_AXES],
+    pub position: [f64; MAX_AXES],
+    pub error: [f64; MAX_AXES],
+    pub command: [f64; MAX_AXES],
+    pub eps_hat: [f64; MAX_AXES],
+    pub timing: CycleTiming,
+}
+
+/// Why a run stopped early. `Copy`: made on the real-time path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum RunError {
+    #[error("cycle {cycle}: drive exchange failed: {error}")]
+    Hal { cycle: u64, error: HalError },
+    #[error("cycle {cycle}: drive reports fault bits {bits:#x}")]
+    DriveFault { cycle: u64, bits: u32 },
+}
+
+/// Per-joint tracking figures, accumulated without allocation.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct JointStats {
+    pub max_abs_error: f64,
+    pub t_max_error_s: f64,
+    /// Time from the last zero crossing of the reference velocity to the maximum error.
+    pub max_error_after_zero_velocity_s: f64,
+    pub sum_abs_error: f64,
+    pub peak_command: f64,
+    last_zero_velocity_s: f64,
+    last_ref_vel: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TrackingStats {
+    /// Cycles counted (from `evaluate_from_s` on).
+    pub cycles: u64,
+    /// Cycles run.
+    pub cycles_run: u64,
+    pub evaluate_from_s: f64,
+    pub joint: [JointStats; MAX_AXES],
+}
+
+impl TrackingStats {
+    fn add(&mut self, t: f64, ref_vel: &[f64; MAX_AXES], out: &LawOutput, axes: usize) {
+        let counted = t >= self.evaluate_from_s;
+        for i in 0..axes {
+            let j = &mut self.joint[i];
+            if self.cycles_run > 0 && (j.last_ref_vel > 0.0) != (ref_vel[i] > 0.0) {
+                j.last_zero_velocity_s = t;
+            }
+            j.last_ref_vel = ref_vel[i];
+            if !counted {
+                continue;
+            }
+            let e = out.error[i].abs();
+            if e > j.max_abs_error {
+                j.max_abs_error = e;
+                j.t_max_error_s = t;
+                j.max_error_after_zero_velocity_s = t - j.last_zero_velocity_s;
+            }
+            j.sum_abs_error += e;
+            j.peak_command = j.peak_command.max(out.command[i].abs());
+        }
+        self.cycles_run += 1;
+        if counted {
+            self.cycles += 1;
+        }
+    }
+
+    pub fn mean_abs_error(&self, i: usize) -> f64 {
+        if self.cycles == 0 {
+            0.0
+        } else {
+            self.joint[i].sum_abs_error / self.cycles as f64
+        }
+    }
+}
+
+/// The controller side of one run.
+#[derive(Debug)]
+pub struct Controller<B> {
+    law: TdcLaw,
+    trajectory: Trajectory,
+    decoder: [EncoderDecoder; MAX_AXES],
+    backend: B,
+    axes: usize,
+    mode: CommandMode,
+    period_s: f64,
+    period_ns: u64,
+    seq: u64,
+    cycle: u64,
+    position: [f64; MAX_AXES],
+    stats: TrackingStats,
+    started: bool,
+}
+
+impl<B: DriveBackend> Controller<B> {
+    pub fn new(preset: &Preset, backend: B) -> Self {
+        let axes = preset.axes();
+        let mut limit = [0.0; MAX_AXES];
+        let mut decoder = [EncoderDecoder::new(hal::EncoderSpec::linear(1.0)); MAX_AXES];
+        for i in 0..axes {
+            limit[i] = preset.drive.axis[i].command_limit;
+            decoder[i] = EncoderDecoder::new(preset.drive.axis[i].encoder);
+        }
+        Self {
+            law: TdcLaw::new(&preset.controller, axes, limit),
+            trajectory: Trajectory::new(preset.trajectory, axes),
+            decoder,
+            backend,
+            axes,
+            mode: preset.drive.mode,
+            period_s: preset.controller.period_s,
+            period_ns: (preset.controller.period_s * 1e9).round() as u64,
+            seq: 0,
+            cycle: 0,
+            position: [0.0; MAX_AXES],
+            stats: TrackingStats {
+                evaluate_from_s: preset.controller.evaluate_from_s,
+                ..TrackingStats::default()
+            },
+            started: false,
+        }
+    }
+
+    pub fn backend(&self) -> &B {
+        &self.backend
+    }
+
+    pub fn backend_mut(&mut self) -> &mut B {
+        &mut self.backend
+    }
+
+    pub fn stats(&self) -> &TrackingStats {
+        &self.stats
+    }
+
+    pub fn cycles(&self) -> u64 {
+        self.cycle
+    }
+
+    /// Latest measured positions θ(k), SI.
+    pub fn position(&self) -> &[f64; MAX_AXES] {
+        &self.position
+    }
+
+    /// Start-up handshake: a sync command that the drive answers without moving, giving
+    /// the first positions.
+    pub fn start(&mut self) -> Result<(), RunError> {
+        let cmd = DriveCommand::sync(self.seq, self.mode, self.axes);
+        let fb = self
+            .backend
+            .exchange(&cmd)
+            .map_err(|error| RunError::Hal { cycle: 0, error })?;
+        self.take_feedback(&fb)?;
+        self.law.reset(&[0.0; MAX_AXES]);
+        self.started = true;
+        Ok(())
+    }
+
+    fn take_feedback(&mut self, fb: &DriveFeedback) -> Result<(), RunError> {
+        for i in 0..self.axes {
+            self.position[i] = self.decoder[i].decode(fb.counts[i]);
+        }
+        if fb.fault & !FAULT_LIMITED != 0 {
+            return Err(RunError::DriveFault {
+                cycle: self.cycle,
+                bits: fb.fault,
+            });
+        }
+        Ok(())
+    }
+
+    /// One full cycle: the law at t = k·L on θ(k), then the exchange that applies the
+    /// command for the next period and returns θ(k+1).
+    pub fn cycle<C: Clock>(&mut self, clock: &C) -> Result<CycleRecord, RunError> {
+        debug_assert!(self.started, "Controller::start first");
+        let t0 = clock.now_ns();
+        let t = self.cycle as f64 * self.period_s;
+        let reference = self.trajectory.at(t);
+        let out = self.law.step(&reference, &self.position);
+        self.seq += 1;
+        let mut cmd =
+            DriveCommand::zeroed(self.seq, self.cycle * self.period_ns, self.mode, self.axes);
+        cmd.flags = FLAG_ENABLE;
+        cmd.value = out.command;
+        let t1 = clock.now_ns();
+        let record = CycleRecord {
+            cycle: self.cycle,
+            t_s: t,
+            reference: reference.pos,
+            position: self.position,
+            error: out.error,
+            command: out.command,
+            eps_hat: out.eps_hat,
+            timing: CycleTiming {
+                compute_ns: t1.saturating_sub(t0),
+                ..CycleTiming::default()
+            },
+        };
+        self.stats.add(t, &reference.vel, &out, self.axes);
+        let fb = self.backend.exchange(&cmd).map_err(|error| RunError::Hal {
+            cycle: self.cycle,
+            error,
+        })?;
+        let mut record = record;
+        record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
+        self.cycle += 1;
+        self.take_feedback(&fb)?;
+        Ok(record)
+    }
+
+    /// Sends the disabling command: the drive goes to its safe output.
+    pub fn stop(&mut self) -> Result<(), HalError> {
+        self.seq += 1;
+        let cmd = DriveCommand::zeroed(self.seq, self.cycle * self.period_ns, self.mode, self.axes);
+        self.backend.exchange(&cmd).map(|_| ())
+    }
+}
+
+/// Display unit and factor for a preset's axes.
+pub fn display_unit(preset: &Preset) -> (&'static str, f64) {
+    match preset.drive.axis[0].kind {
+        AxisKind::Rotary => AxisKind::Rotary.display(),
+        AxisKind::Linear => AxisKind::Linear.display(),
+    }
+}

@@ -1,0 +1,290 @@
+//! The control laws of the paper, pure: no clock, no I/O, no allocation, no logging.
+//!
+//! All three share the time-delay estimate of eq. (8) and the injected error dynamics
+//! of eq. (6). In the "simpler formulation" (22), per joint and with L the period,
+//!
+//! ```text
+//!   τ(k) = τ(k−1) + λ̄·M̄·( v(k) − θ̈(k−1) ) [+ K_SA·sat(s(k), φ)   TDCSA, eq. 28-29]
+//!   v(k) = θ̈d + K_D·ė + K_P·e                [+ ε̂(k)              TDCGE, eq. 17-18]
+//!   ε̂(k) = K_GE·( ė + K_D·e + K_P·∫e dt )     (eq. 18)
+//!   s(k) = ė + K_D·e + K_P·∫e dt              (sliding variable of the TDCSA)
+//! ```
+//!
+//! where λ̄ = λL/(1+λL) when the first-order low-pass of eq. (23)-(24) is on and 1
+//! otherwise. Velocity and the delayed acceleration come from numerical differentiation
+//! of the measured (quantized) positions: θ̇(k) = (θ(k) − θ(k−1))/L and
+//! θ̈(k−1) = (θ(k) − 2θ(k−1) + θ(k−2))/L², the central difference at k−1, which is the
+//! newest acceleration a causal controller can know. τ(k−1) is the command actually
+//! applied, after saturation, so that nothing winds up.
+
+use config::{ControllerParams, JointGains, LawKind};
+use hal::MAX_AXES;
+
+/// Desired position, velocity and acceleration per joint, SI.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Reference {
+    pub pos: [f64; MAX_AXES],
+    pub vel: [f64; MAX_AXES],
+    pub acc: [f64; MAX_AXES],
+}
+
+/// What a step computed, per joint: the command and the internals worth recording.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LawOutput {
+    /// Saturated command, in the drive's unit.
+    pub command: [f64; MAX_AXES],
+    /// Tracking error e = θd − θ.
+    pub error: [f64; MAX_AXES],
+    /// Estimated velocity θ̇(k).
+    pub velocity: [f64; MAX_AXES],
+    /// Time-delay estimate of H, τ(k−1) − M̄·θ̈(k−1), eq. (8).
+    pub tde: [f64; MAX_AXES],
+    /// Gradient estimate ε̂ (TDCGE), eq. (18); zero otherwise.
+    pub eps_hat: [f64; MAX_AXES],
+    /// Sliding variable s (all laws compute it; only TDCSA uses it).
+    pub sliding: [f64; MAX_AXES],
+    /// Bit i set if joint i was saturated.
+    pub saturated: u32,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct JointState {
+    /// θ(k−1), θ(k−2).
+    past: [f64; 2],
+    /// τ(k−1), as applied.
+    command: f64,
+    /// ∫e dt.
+    integral: f64,
+}
+
+/// TDC, TDCSA or TDCGE for up to [`MAX_AXES`] joints with diagonal gains.
+#[derive(Debug, Clone)]
+pub struct TdcLaw {
+    kind: LawKind,
+    axes: usize,
+    period_s: f64,
+    lowpass: f64,
+    gains: [JointGains; MAX_AXES],
+    limit: [f64; MAX_AXES],
+    state: [JointState; MAX_AXES],
+    primed: bool,
+}
+
+impl TdcLaw {
+    /// `limit` is the command magnitude the drive accepts, per joint.
+    pub fn new(params: &ControllerParams, axes: usize, limit: [f64; MAX_AXES]) -> Self {
+        let lowpass = match params.lowpass_cutoff_rad_s {
+            Some(lambda) => {
+                let l = lambda * params.period_s;
+                l / (1.0 + l)
+            }
+            None => 1.0,
+        };
+        Self {
+            kind: params.law,
+            axes,
+            period_s: params.period_s,
+            lowpass,
+            gains: params.joint,
+            limit,
+            state: [JointState::default(); MAX_AXES],
+            primed: false,
+        }
+    }
+
+    pub fn kind(&self) -> LawKind {
+        self.kind
+    }
+
+    /// Starts the delay line from rest at the first measured position and with the
+    /// given previous command (zero unless the drive was already holding a load).
+    pub fn reset(&mut self, command: &[f64; MAX_AXES]) {
+        for (s, c) in self.state.iter_mut().zip(command) {
+            *s = JointState {
+                command: *c,
+                ..JointState::default()
+            };
+        }
+        self.primed = false;
+    }
+
+    /// One control step from the reference at time k and the measured positions θ(k).
+    pub fn step(&mut self, reference: &Reference, position: &[f64; MAX_AXES]) -> LawOutput {
+        let l = self.period_s;
+        let mut out = LawOutput::default();
+        for i in 0..self.axes {
+            let g = &self.gains[i];
+            let st = &mut self.state[i];
+            let theta = position[i];
+            if !self.primed {
+                st.past = [theta, theta];
+            }
+            let velocity = (theta - st.past[0]) / l;
+            let accel_prev = (theta - 2.0 * st.past[0] + st.past[1]) / (l * l);
+            let e = reference.pos[i] - theta;
+            let e_dot = reference.vel[i] - velocity;
+            st.integral += e * l;
+            let sliding = e_dot + g.k_d * e + g.k_p * st.integral;
+            let mut v = reference.acc[i] + g.k_d * e_dot + g.k_p * e;
+            let mut eps_hat = 0.0;
+            if self.kind == LawKind::Tdcge {
+                eps_hat = g.k_ge * sliding;
+                v += eps_hat;
+            }
+            let tde = st.command - g.mbar * accel_prev;
+            let mut tau = st.command + self.lowpass * g.mbar * (v - accel_prev);
+            if self.kind == LawKind::Tdcsa {
+                tau += g.k_sa * sat(sliding, g.phi);
+            }
+            let lim = self.limit[i];
+            let applied = tau.clamp(-lim, lim);
+            if applied != tau {
+                out.saturated |= 1 << i;
+            }
+            st.command = applied;
+            st.past = [theta, st.past[0]];
+            out.command[i] = applied;
+            out.error[i] = e;
+            out.velocity[i] = velocity;
+            out.tde[i] = tde;
+            out.eps_hat[i] = eps_hat;
+            out.sliding[i] = sliding;
+        }
+        self.primed = true;
+        out
+    }
+}
+
+/// The saturation function of eq. (29).
+pub fn sat(s: f64, phi: f64) -> f64 {
+    if s.abs() < phi { s / phi } else { s.signum() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(kind: LawKind, k_ge: f64) -> ControllerParams {
+        let g = JointGains {
+            mbar: 1.0,
+            k_d: 20.0,
+            k_p: 100.0,
+            k_ge,
+            k_sa: 0.0,
+            phi: 0.0,
+        };
+        ControllerParams {
+            period_s: 1e-3,
+            duration_s: 1.0,
+            evaluate_from_s: 0.0,
+            law: kind,
+            lowpass_cutoff_rad_s: None,
+            joint: [g; MAX_AXES],
+        }
+    }
+
+    /// An ideal unit inertia with a chosen H(k) acting on it, stepped exactly once per
+    /// period (piecewise-constant input): θ̈ over period k is (τ(k) − H(k))/M.
+    struct Ideal {
+        x: f64,
+        v: f64,
+    }
+
+    impl Ideal {
+        fn step(&mut self, tau: f64, h: f64, l: f64) -> f64 {
+            let a = tau - h;
+            self.x += self.v * l + 0.5 * a * l * l;
+            self.v += a * l;
+            a
+        }
+    }
+
+    #[test]
+    fn sat_is_linear_inside_the_boundary_layer_and_a_sign_outside() {
+        assert_eq!(sat(0.5, 2.0), 0.25);
+        assert_eq!(sat(-3.0, 2.0), -1.0);
+        assert_eq!(sat(2.0, 2.0), 1.0);
+    }
+
+    #[test]
+    fn saturated_command_is_what_is_fed_back() {
+        let mut law = TdcLaw::new(&params(LawKind::Tdc, 0.0), 1, [1.0; MAX_AXES]);
+        let mut r = Reference::default();
+        r.pos[0] = 1.0; // a huge step: u = K_P·1 = 100 ≫ limit
+        let first = law.step(&r, &[0.0; MAX_AXES]);
+        assert_eq!(first.command[0], 1.0);
+        assert_eq!(first.saturated, 1);
+        // Next step, no motion: τ = τ(k−1) + M̄(v − 0) would be 1 + ~100 if the unsaturated
+        // value had been kept; it must stay clamped and the TDE must read 1.0.
+        let second = law.step(&r, &[0.0; MAX_AXES]);
+        assert_eq!(second.tde[0], 1.0);
+        assert_eq!(second.command[0], 1.0);
+    }
+
+    /// With K_GE = 0 the estimator does nothing; with K_GE > 0 the closed loop turns
+    /// a TDE error ε into ε̃ = ε̂ − ε, and eq. (20) says |ε̃/ε| = (ω/K)/√(1+(ω/K)²).
+    fn estimator_gain(k_ge: f64, omega: f64) -> f64 {
+        let l = 1e-3;
+        let kind = if k_ge > 0.0 {
+            LawKind::Tdcge
+        } else {
+            LawKind::Tdc
+        };
+        let mut law = TdcLaw::new(&params(kind, k_ge), 1, [f64::INFINITY; MAX_AXES]);
+        let mut plant = Ideal { x: 0.0, v: 0.0 };
+        // H(k) − H(k−1) = M̄·ε(k): with the TDE one period late, ε is exactly the TDE
+        // error of eq. (11). Choose ε(k) = sin(ω t).
+        let mut h = 0.0;
+        let r = Reference::default();
+        let n = (40.0 * core::f64::consts::TAU / omega / l) as usize + 20_000;
+        let (mut se, mut ce, mut st, mut ct) = (0.0, 0.0, 0.0, 0.0);
+        let mut count = 0usize;
+        let mut edot_prev = 0.0;
+        for k in 0..n {
+            let t = k as f64 * l;
+            let out = law.step(&r, &[plant.x, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            let eps = (omega * t).sin();
+            h += eps;
+            plant.step(out.command[0], h, l);
+            // ε̃ = −(ë + K_D ė + K_P e) (eq. 14), from the true state.
+            let e = -plant.x;
+            let e_dot = -plant.v;
+            let e_ddot = (e_dot - edot_prev) / l;
+            let eps_tilde = -(e_ddot + 20.0 * e_dot + 100.0 * e);
+            edot_prev = e_dot;
+            if k > n - (20.0 * core::f64::consts::TAU / omega / l) as usize {
+                let (s, c) = (omega * t).sin_cos();
+                se += eps * s;
+                ce += eps * c;
+                st += eps_tilde * s;
+                ct += eps_tilde * c;
+                count += 1;
+            }
+        }
+        assert!(count > 1000);
+        (st * st + ct * ct).sqrt() / (se * se + ce * ce).sqrt()
+    }
+
+    #[test]
+    fn gradient_estimator_is_the_high_pass_filter_of_eq_20() {
+        let k = 50.0;
+        for omega in [5.0, 25.0, 50.0, 100.0, 250.0] {
+            let measured = estimator_gain(k, omega);
+            let r = omega / k;
+            let formula = r / (1.0 + r * r).sqrt();
+            assert!(
+                (measured - formula).abs() < 0.05 * formula + 0.01,
+                "ω = {omega}: measured {measured:.4}, eq. (20) gives {formula:.4}"
+            );
+        }
+    }
+
+    #[test]
+    fn without_the_estimator_the_tde_error_passes_unfiltered() {
+        // The same measurement on plain TDC: ε̃ = −ε at every frequency, gain 1.
+        for omega in [5.0, 50.0] {
+            let g = estimator_gain(0.0, omega);
+            assert!((g - 1.0).abs() < 0.05, "ω = {omega}: {g}");
+        }
+    }
+}

@@ -1,0 +1,20 @@
+//! # controller: the TDC control service's controller
+//!
+//! - [`law`]: TDC, TDCSA and TDCGE, pure per-step functions;
+//! - [`trajectory`]: the paper's reference trajectories with exact derivatives;
+//! - [`cycle`]: one control cycle over any [`hal::DriveBackend`];
+//! - [`recorder`]: the lock-free, loss-counting cycle recorder and its writer thread;
+//! - [`report`]: the tracking table and the summary JSON.
+//!
+//! The crate sees only `hal` traits and the validated `config` parameters; which
+//! backend answers (a linked-in simulator, shared memory to a plant simulator or to
+//! drive I/O) is decided by the binary.
+
+pub mod cycle;
+pub mod law;
+pub mod recorder;
+pub mod report;
+pub mod trajectory;
+
+pub use cycle::{Controller, CycleRecord, NoClock, RunError};
+pub use law::{Reference, TdcLaw};

@@ -1,0 +1,104 @@
+//! End-of-run reports: the tracking table for people and the summary JSON for tools.
+
+use config::Preset;
+use serde::Serialize;
+
+use crate::cycle::{TrackingStats, display_unit};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct JointSummary {
+    pub name: String,
+    /// SI: rad or m.
+    pub max_abs_error: f64,
+    pub mean_abs_error: f64,
+    pub peak_command: f64,
+    pub t_max_error_s: f64,
+    /// Time from the last zero crossing of the reference velocity to the maximum error.
+    pub max_error_after_zero_velocity_s: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub plant: String,
+    pub law: String,
+    pub backend: String,
+    pub cycles: u64,
+    /// Statistics count from this time on, s.
+    pub evaluated_from_s: f64,
+    pub joints: Vec<JointSummary>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingSummary>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timing: Option<serde_json::Value>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingSummary {
+    pub path: String,
+    pub rows: u64,
+    pub lost: u64,
+}
+
+impl Summary {
+    pub fn new(preset: &Preset, backend: &str, stats: &TrackingStats) -> Self {
+        let joints = (0..preset.axes())
+            .map(|i| {
+                let j = &stats.joint[i];
+                JointSummary {
+                    name: preset.drive.axis[i].name().to_owned(),
+                    max_abs_error: j.max_abs_error,
+                    mean_abs_error: stats.mean_abs_error(i),
+                    peak_command: j.peak_command,
+                    t_max_error_s: j.t_max_error_s,
+                    max_error_after_zero_velocity_s: j.max_error_after_zero_velocity_s,
+                }
+            })
+            .collect();
+        Self {
+            plant: preset.name().to_owned(),
+            law: preset.controller.law.name().to_owned(),
+            backend: backend.to_owned(),
+            cycles: stats.cycles_run,
+            evaluated_from_s: stats.evaluate_from_s,
+            joints,
+            recording: None,
+            timing: None,
+        }
+    }
+
+    /// The table a person reads, in display units (deg or mm).
+    pub fn table(&self, preset: &Preset) -> String {
+        let (unit, k) = display_unit(preset);
+        let cmd_unit = preset.drive.mode.unit();
+        let mut s = format!(
+            "{} / {} / {} backend, {} cycles ({:.3} s), errors from t = {} s\n",
+            self.plant,
+            self.law,
+            self.backend,
+            self.cycles,
+            self.cycles as f64 * preset.controller.period_s,
+            self.evaluated_from_s
+        );
+        s += &format!(
+            "{:<10} {:>14} {:>14} {:>12} {:>12} {:>16}\n",
+            "joint",
+            format!("max|e| {unit}"),
+            format!("mean|e| {unit}"),
+            "at t s",
+            "after v=0 s",
+            format!("peak cmd {cmd_unit}")
+        );
+        for j in &self.joints {
+            s += &format!(
+                "{:<10} {:>14.6} {:>14.6} {:>12.3} {:>12.3} {:>16.4}\n",
+                j.name,
+                j.max_abs_error * k,
+                j.mean_abs_error * k,
+                j.t_max_error_s,
+                j.max_error_after_zero_velocity_s,
+                j.peak_command
+            );
+        }
+        s
+    }
+}

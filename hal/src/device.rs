@@ -1,0 +1,137 @@
+//! The drive's side: what a device does with each command, whatever the transport.
+//!
+//! [`DriveDevice`] is what a plant simulator or a real drive-I/O adapter implements.
+//! [`DeviceServer`] wraps it with the rules every backend must follow identically:
+//! validate the command, answer handshakes without advancing, check that sequence
+//! numbers increase, hold the safe output (zero) on anything invalid or disabled, and
+//! stamp the feedback. The in-process backend and the shared-memory device end both call
+//! [`DeviceServer::answer`], so they cannot drift apart.
+
+use crate::message::{
+    CommandMode, DriveCommand, DriveFeedback, FAULT_BAD_COMMAND, FAULT_LIMITED, FAULT_SEQUENCE,
+    MAX_AXES, STATUS_ENABLED, STATUS_SAFE_OUTPUT,
+};
+
+/// A drive, real or simulated, as the HAL sees it.
+pub trait DriveDevice {
+    /// Number of axes (1..=MAX_AXES).
+    fn axes(&self) -> usize;
+    /// The command mode the drive accepts.
+    fn mode(&self) -> CommandMode;
+    /// Applies `output` (one value per axis; zero is the safe output) for `dt_s`
+    /// seconds. Returns true if the drive clamped any value to its limits.
+    fn advance(&mut self, output: &[f64], dt_s: f64) -> bool;
+    /// Latches the raw encoder counters.
+    fn sample(&mut self, counts: &mut [u32]);
+}
+
+/// How time passes for the device between two commands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Advance {
+    /// Exactly one control period per command (lockstep).
+    Period,
+    /// The given wall-clock interval since the previous command (real time).
+    Elapsed(f64),
+}
+
+/// Serves commands to a [`DriveDevice`] by the common rules.
+#[derive(Debug)]
+pub struct DeviceServer<D> {
+    device: D,
+    period_s: f64,
+    period_ns: u64,
+    time_ns: u64,
+    last_seq: Option<u64>,
+    fault: u32,
+    served: u64,
+}
+
+impl<D: DriveDevice> DeviceServer<D> {
+    pub fn new(device: D, period_s: f64) -> Self {
+        Self {
+            device,
+            period_s,
+            period_ns: (period_s * 1e9).round() as u64,
+            time_ns: 0,
+            last_seq: None,
+            fault: 0,
+            served: 0,
+        }
+    }
+
+    pub fn device(&self) -> &D {
+        &self.device
+    }
+
+    pub fn device_mut(&mut self) -> &mut D {
+        &mut self.device
+    }
+
+    /// Commands answered so far (handshakes included).
+    pub fn served(&self) -> u64 {
+        self.served
+    }
+
+    /// Answers one command. Never fails: a bad command is answered with the safe output
+    /// and a fault bit, so the controller learns of it in the same cycle.
+    pub fn answer(&mut self, command: &DriveCommand, advance: Advance) -> DriveFeedback {
+        let axes = self.device.axes();
+        let mut status = 0;
+        let valid = command.check(axes, self.device.mode()).is_ok();
+        let in_order = self.last_seq.is_none_or(|last| command.seq > last);
+        if !valid {
+            self.fault |= FAULT_BAD_COMMAND;
+        }
+        if valid && !in_order {
+            self.fault |= FAULT_SEQUENCE;
+        }
+        if valid && in_order {
+            self.last_seq = Some(command.seq);
+        }
+        if !command.is_sync() || !valid {
+            let dt = match advance {
+                Advance::Period => self.period_s,
+                Advance::Elapsed(dt) => dt,
+            };
+            let apply = valid && in_order && command.is_enabled();
+            let zero = [0.0; MAX_AXES];
+            let output = if apply {
+                &command.value[..axes]
+            } else {
+                &zero[..axes]
+            };
+            if self.device.advance(output, dt) {
+                self.fault |= FAULT_LIMITED;
+            }
+            self.time_ns += match advance {
+                Advance::Period => self.period_ns,
+                Advance::Elapsed(dt) => (dt * 1e9).round() as u64,
+            };
+            status |= if apply {
+                STATUS_ENABLED
+            } else {
+                STATUS_SAFE_OUTPUT
+            };
+        } else {
+            status |= STATUS_SAFE_OUTPUT;
+        }
+        let mut feedback = DriveFeedback::zeroed(axes);
+        feedback.answers_seq = command.seq;
+        feedback.stamp_ns = self.time_ns;
+        feedback.status = status;
+        feedback.fault = self.fault;
+        self.device.sample(&mut feedback.counts[..axes]);
+        self.served += 1;
+        feedback
+    }
+
+    /// Clears the sticky fault bits (after the controller has seen them).
+    pub fn clear_faults(&mut self) {
+        self.fault = 0;
+    }
+
+    /// Forgets the sequence so that a restarted controller can begin again at 0.
+    pub fn reset_sequence(&mut self) {
+        self.last_seq = None;
+    }
+}

@@ -1,0 +1,25 @@
+//! # hal: the hardware abstraction layer of the TDC control service
+//!
+//! Everything the controller and a drive (real or simulated) must agree on, and nothing
+//! of control laws or plant models:
+//!
+//! - [`message`]: the fixed-size [`DriveCommand`] and [`DriveFeedback`] that cross the
+//!   process boundary, with validation of everything a peer could get wrong;
+//! - [`encoder`]: raw wrapping encoder counters ↔ SI joint positions;
+//! - [`backend`]: the controller's per-cycle trait [`DriveBackend`] and its error kinds;
+//! - [`device`]: the drive's side, [`DriveDevice`], and the [`DeviceServer`] rules that
+//!   every backend applies identically;
+//! - [`in_process`]: a backend with the device linked in, one period per exchange;
+//! - `ipc` (feature `iceoryx2`): both ends over iceoryx2 zero-copy shared memory.
+
+pub mod backend;
+pub mod device;
+pub mod encoder;
+pub mod in_process;
+pub mod message;
+
+pub use backend::{DriveBackend, ErrorKind, HalError};
+pub use device::{Advance, DeviceServer, DriveDevice};
+pub use encoder::{EncoderDecoder, EncoderSpec};
+pub use in_process::InProcess;
+pub use message::{CommandMode, DriveCommand, DriveFeedback, MAX_AXES};

@@ -1,0 +1,149 @@
+//! # plant-sim: the hardware the controller is tested against
+//!
+//! Plant models of the paper's experiments with nonlinear friction, each presented to
+//! the HAL as a [`hal::DriveDevice`] that takes drive commands (voltage or torque) and
+//! answers with raw, quantized, optionally noisy encoder counts, exactly as drive I/O
+//! would. The controller cannot tell it from hardware.
+//!
+//! - [`one_dof`]: the 1-DOF arm of section 3.2 and the JTM10 linear motor, eq. (25);
+//! - [`friction`]: Coulomb, stiction, Stribeck and viscous friction, integrated
+//!   implicitly so that a stuck joint really sticks.
+//!
+//! Integration uses a fixed inner step (`plant.substep_s`) well below the control
+//! period; the same seed gives a bit-identical trajectory.
+
+pub mod friction;
+pub mod one_dof;
+
+use config::{FrictionParams, Preset};
+use hal::{CommandMode, DriveDevice, EncoderSpec, MAX_AXES};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
+
+use one_dof::OneDof;
+
+/// Which dynamics a [`SimPlant`] integrates.
+#[derive(Debug, Clone)]
+enum Dynamics {
+    OneDof(OneDof),
+}
+
+/// A simulated drive with its plant behind it.
+#[derive(Debug, Clone)]
+pub struct SimPlant {
+    dynamics: Dynamics,
+    axes: usize,
+    mode: CommandMode,
+    encoder: [EncoderSpec; MAX_AXES],
+    limit: [f64; MAX_AXES],
+    substep_s: f64,
+    noise_counts: f64,
+    rng: Pcg64Mcg,
+    time_s: f64,
+}
+
+/// Why a preset cannot be simulated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnsupportedModel;
+
+impl SimPlant {
+    /// Builds the plant a validated preset describes, at its initial position, at rest.
+    pub fn from_preset(preset: &Preset) -> Result<Self, UnsupportedModel> {
+        let p = &preset.plant;
+        let axes = preset.axes();
+        let dynamics = Dynamics::OneDof(
+            OneDof::new(&p.model, p.friction[0], p.initial_position[0]).ok_or(UnsupportedModel)?,
+        );
+        let mut encoder = [EncoderSpec::linear(1.0); MAX_AXES];
+        let mut limit = [0.0; MAX_AXES];
+        for i in 0..axes {
+            encoder[i] = preset.drive.axis[i].encoder;
+            limit[i] = preset.drive.axis[i].command_limit;
+        }
+        Ok(Self {
+            dynamics,
+            axes,
+            mode: preset.drive.mode,
+            encoder,
+            limit,
+            substep_s: p.substep_s,
+            noise_counts: p.noise_counts,
+            rng: Pcg64Mcg::seed_from_u64(p.seed),
+            time_s: 0.0,
+        })
+    }
+
+    /// True joint positions (rad or m), for tests and reports; not what the drive sends.
+    pub fn position(&self, out: &mut [f64]) {
+        match &self.dynamics {
+            Dynamics::OneDof(d) => out[0] = d.position,
+        }
+    }
+
+    /// True joint velocities.
+    pub fn velocity(&self, out: &mut [f64]) {
+        match &self.dynamics {
+            Dynamics::OneDof(d) => out[0] = d.velocity,
+        }
+    }
+
+    /// Simulated time, s.
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// Replaces the friction of one joint (for experiments and tests).
+    pub fn set_friction(&mut self, axis: usize, friction: FrictionParams) {
+        match &mut self.dynamics {
+            Dynamics::OneDof(d) if axis == 0 => *d.friction_mut() = friction,
+            Dynamics::OneDof(_) => {}
+        }
+    }
+}
+
+impl DriveDevice for SimPlant {
+    fn axes(&self) -> usize {
+        self.axes
+    }
+
+    fn mode(&self) -> CommandMode {
+        self.mode
+    }
+
+    fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
+        let mut u = [0.0; MAX_AXES];
+        let mut limited = false;
+        for i in 0..self.axes {
+            u[i] = output[i].clamp(-self.limit[i], self.limit[i]);
+            limited |= u[i] != output[i];
+        }
+        // Whole substeps only; a realtime caller's odd interval is rounded to them and
+        // bounded to one second so that a long stall cannot hang the drive.
+        let steps = ((dt_s / self.substep_s).round() as u64).min((1.0 / self.substep_s) as u64);
+        let h = self.substep_s;
+        match &mut self.dynamics {
+            Dynamics::OneDof(d) => {
+                for _ in 0..steps {
+                    d.step(u[0], h);
+                }
+            }
+        }
+        self.time_s += steps as f64 * h;
+        limited
+    }
+
+    fn sample(&mut self, counts: &mut [u32]) {
+        let mut x = [0.0; MAX_AXES];
+        self.position(&mut x);
+        for i in 0..self.axes {
+            let spec = &self.encoder[i];
+            let mut xi = x[i];
+            if self.noise_counts > 0.0 {
+                let n: f64 = StandardNormal.sample(&mut self.rng);
+                xi += n * self.noise_counts * spec.resolution();
+            }
+            counts[i] = spec.raw_of(spec.counts_at(xi));
+        }
+    }
+}
