@@ -258,6 +258,13 @@ impl<B: DriveBackend> Controller<B> {
         Ok(record)
     }
 
+    /// Moves the trajectory time on by `n` periods without commanding (after an overrun
+    /// in real time, so that the reference stays on the wall clock).
+    pub fn skip_periods(&mut self, n: u64) {
+        self.cycle += n;
+        self.law.resync();
+    }
+
     /// Sends the disabling command: the drive goes to its safe output.
     pub fn stop(&mut self) -> Result<(), HalError> {
         self.seq += 1;

@@ -108,6 +108,13 @@ impl TdcLaw {
         self.primed = false;
     }
 
+    /// Restarts numerical differentiation from the next measurement, keeping the last
+    /// applied command and the integral: after a gap in the sampling (skipped periods)
+    /// differences over the gap would read as a huge acceleration.
+    pub fn resync(&mut self) {
+        self.primed = false;
+    }
+
     /// One control step from the reference at time k and the measured positions θ(k).
     pub fn step(&mut self, reference: &Reference, position: &[f64; MAX_AXES]) -> LawOutput {
         let l = self.period_s;

@@ -4,7 +4,10 @@
 //! - [`trajectory`]: the paper's reference trajectories with exact derivatives;
 //! - [`cycle`]: one control cycle over any [`hal::DriveBackend`];
 //! - [`recorder`]: the lock-free, loss-counting cycle recorder and its writer thread;
-//! - [`report`]: the tracking table and the summary JSON.
+//! - [`report`]: the tracking table and the summary JSON;
+//! - [`runtime`]: the loop that owns time (lockstep or 1 kHz on an absolute clock);
+//! - [`rt`]: real-time thread set-up (SCHED_FIFO, mlockall, affinity) and preflight;
+//! - [`timing`]: allocation-free timing histograms.
 //!
 //! The crate sees only `hal` traits and the validated `config` parameters; which
 //! backend answers (a linked-in simulator, shared memory to a plant simulator or to
@@ -14,6 +17,9 @@ pub mod cycle;
 pub mod law;
 pub mod recorder;
 pub mod report;
+pub mod rt;
+pub mod runtime;
+pub mod timing;
 pub mod trajectory;
 
 pub use cycle::{Controller, CycleRecord, NoClock, RunError};

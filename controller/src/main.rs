@@ -1,15 +1,21 @@
-//! The `controller` binary: loads a preset, connects a backend, runs the cycle, reports.
+//! The `controller` binary: loads a preset, connects a backend, runs the loop on its own
+//! thread, reports.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
+use config::runtime::{BackendKind, Mode, Overrun};
 use config::{ConfigError, Preset, Source};
-use controller::NoClock;
 use controller::cycle::Controller;
-use controller::recorder::{Layout, Overflow, Recorder};
+use controller::recorder::{Layout, Overflow, RecordSink, Recorder};
 use controller::report::{RecordingSummary, Summary};
-use hal::InProcess;
+use controller::rt::{self, RtSettings};
+use controller::runtime::{self, Ending, OverrunPolicy, Pacing};
+use controller::timing::TimingStats;
+use hal::{DriveBackend, InProcess};
 use plant_sim::SimPlant;
 
 /// Runs the TDC control service on a preset (default: the embedded 1-DOF arm).
@@ -28,6 +34,15 @@ struct Cli {
     /// Run length in seconds (overrides controller.duration_s).
     #[arg(long, value_name = "S")]
     duration_s: Option<f64>,
+    /// Drive backend (overrides runtime.backend).
+    #[arg(long, value_parser = ["in-process", "iceoryx2"])]
+    backend: Option<String>,
+    /// Timing mode (overrides runtime.mode).
+    #[arg(long, value_parser = ["lockstep", "realtime"])]
+    mode: Option<String>,
+    /// Prefix of the shared-memory service names (overrides runtime.service_prefix).
+    #[arg(long, value_name = "PREFIX")]
+    service_prefix: Option<String>,
     /// Override any preset key, validated like the file: --set controller.joint.0.mbar=0.5
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
@@ -50,7 +65,11 @@ enum AppError {
     #[error("{0}")]
     Startup(String),
     #[error(transparent)]
+    Rt(#[from] rt::RtError),
+    #[error(transparent)]
     Run(#[from] controller::RunError),
+    #[error("cycle {cycle}: overrun by {late_ns} ns with runtime.overrun = \"stop\"")]
+    Overrun { cycle: u64, late_ns: u64 },
 }
 
 fn load(cli: &Cli) -> Result<Preset, ConfigError> {
@@ -62,8 +81,11 @@ fn load(cli: &Cli) -> Result<Preset, ConfigError> {
         })?,
     };
     let mut overrides = Vec::new();
-    if let Some(law) = &cli.law {
-        overrides.push(format!("controller.law=\"{law}\""));
+    let quoted = [("controller.law", &cli.law), ("runtime.backend", &cli.backend), ("runtime.mode", &cli.mode), ("runtime.service_prefix", &cli.service_prefix)];
+    for (key, value) in quoted {
+        if let Some(v) = value {
+            overrides.push(format!("{key}={}", toml_string(v)));
+        }
     }
     if let Some(d) = cli.duration_s {
         overrides.push(format!("controller.duration_s={d:?}"));
@@ -72,35 +94,71 @@ fn load(cli: &Cli) -> Result<Preset, ConfigError> {
     config::load(&source, &overrides)
 }
 
-fn run(cli: &Cli) -> Result<Summary, AppError> {
-    let preset = load(cli)?;
-    let plant = SimPlant::from_preset(&preset).map_err(|_| {
-        AppError::Startup(format!(
-            "plant model of preset {} cannot be simulated",
-            preset.name()
-        ))
-    })?;
-    let backend = InProcess::new(plant, preset.controller.period_s);
-    let mut ctl = Controller::new(&preset, backend);
+fn toml_string(s: &str) -> String {
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+}
 
-    let recorder = match &cli.record {
+type Backend = Box<dyn DriveBackend + Send>;
+
+fn open_backend(preset: &Preset) -> Result<(Backend, &'static str), AppError> {
+    match preset.runtime.backend {
+        BackendKind::InProcess => {
+            let plant = SimPlant::from_preset(preset).map_err(|_| {
+                AppError::Startup(format!("plant model of preset {} cannot be simulated", preset.name()))
+            })?;
+            Ok((Box::new(InProcess::new(plant, preset.controller.period_s)), "in-process"))
+        }
+        BackendKind::Iceoryx2 => Err(AppError::Startup(
+            "runtime.backend = \"iceoryx2\": this build has no shared-memory backend".into(),
+        )),
+    }
+}
+
+struct LoopResult {
+    ctl: Controller<Backend>,
+    sink: Option<RecordSink>,
+    timing: TimingStats,
+    ending: Ending,
+}
+
+fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
+    let preset = load(cli)?;
+    let (backend, backend_name) = open_backend(&preset)?;
+    let realtime = preset.runtime.mode == Mode::Realtime;
+    let rt_settings = if realtime {
+        RtSettings {
+            priority: preset.runtime.priority,
+            cpu: preset.runtime.cpu,
+            lock_memory: preset.runtime.lock_memory,
+            timer_slack_ns: Some(preset.runtime.timer_slack_ns),
+            prefault_stack_bytes: preset.runtime.prefault_stack_bytes,
+            allow_degraded: preset.runtime.allow_degraded,
+        }
+    } else {
+        RtSettings::NONE
+    };
+    let period_ns = (preset.controller.period_s * 1e9).round() as u64;
+    let pacing = if realtime {
+        let overrun = match preset.runtime.overrun {
+            Overrun::Skip => OverrunPolicy::Skip,
+            Overrun::Stop => OverrunPolicy::Stop,
+        };
+        Pacing::Realtime { period_ns, overrun }
+    } else {
+        Pacing::Lockstep
+    };
+
+    let (sink, recorder) = match &cli.record {
         Some(path) => {
             let layout = Layout {
-                axis_names: (0..preset.axes())
-                    .map(|i| preset.drive.axis[i].name().to_owned())
-                    .collect(),
-                timing: false,
+                axis_names: (0..preset.axes()).map(|i| preset.drive.axis[i].name().to_owned()).collect(),
+                timing: realtime,
             };
-            Some(
-                Recorder::start(path, layout, 1 << 14, Overflow::Wait).map_err(|e| {
-                    AppError::Startup(format!("{}: cannot create recording: {e}", path.display()))
-                })?,
-            )
+            let overflow = if realtime { Overflow::DropAndCount } else { Overflow::Wait };
+            let (s, r) = Recorder::start(path, layout, preset.runtime.record_queue, overflow)
+                .map_err(|e| AppError::Startup(format!("{}: cannot create recording: {e}", path.display())))?;
+            (Some(s), Some(r))
         }
-        None => None,
-    };
-    let (mut sink, recorder) = match recorder {
-        Some((s, r)) => (Some(s), Some(r)),
         None => (None, None),
     };
 
@@ -108,54 +166,86 @@ fn run(cli: &Cli) -> Result<Summary, AppError> {
     tracing::info!(
         plant = preset.name(),
         law = preset.controller.law.name(),
+        backend = backend_name,
+        mode = if realtime { "realtime" } else { "lockstep" },
         cycles,
-        "starting in-process run"
+        "starting"
     );
-    ctl.start()?;
-    let mut result = Ok(());
-    for _ in 0..cycles {
-        match ctl.cycle(&NoClock) {
-            Ok(rec) => {
-                if let Some(s) = sink.as_mut() {
-                    s.push(&rec);
+    let mut ctl = Controller::new(&preset, backend);
+    let mut sink = sink;
+    let loop_thread = std::thread::Builder::new()
+        .name("control-loop".into())
+        .stack_size(16 << 20)
+        .spawn(move || -> Result<LoopResult, AppError> {
+            if realtime {
+                let preflight = rt::apply(&rt_settings)?;
+                for c in &preflight.checks {
+                    if c.ok {
+                        tracing::info!(setting = c.setting, got = %c.got, "preflight ok");
+                    } else {
+                        tracing::warn!(setting = c.setting, wanted = %c.wanted, got = %c.got, "PREFLIGHT FAILED: running degraded");
+                    }
+                }
+                let s = &preflight.system;
+                tracing::info!(preemption = %s.preemption, rt_runtime_us = ?s.rt_runtime_us, isolated_cpus = %s.isolated_cpus, "kernel");
+                if !s.preemption.starts_with("PREEMPT_RT") {
+                    tracing::warn!("kernel is not PREEMPT_RT: expect occasional missed deadlines");
                 }
             }
-            Err(e) => {
-                result = Err(e);
-                break;
+            let mut timing = TimingStats::default();
+            ctl.start()?;
+            let ending = runtime::run(&mut ctl, cycles, pacing, sink.as_mut(), &stop, &mut timing);
+            if let Err(e) = ctl.stop() {
+                tracing::warn!("disabling command failed: {e}");
             }
+            Ok(LoopResult { ctl, sink, timing, ending })
+        })
+        .map_err(|e| AppError::Startup(format!("cannot start the control thread: {e}")))?;
+    let result = loop_thread
+        .join()
+        .map_err(|_| AppError::Startup("control thread panicked".into()))?;
+    let (summary, ending) = match result {
+        Ok(LoopResult { ctl, sink, timing, ending }) => {
+            let mut summary = Summary::new(&preset, backend_name, ctl.stats());
+            if realtime {
+                let t = timing.summary();
+                tracing::info!(overruns = t.overruns, skipped = t.skipped_periods, wake_p99_us = t.wake_latency.p99_us, "timing");
+                summary.timing = Some(serde_json::to_value(t).map_err(|e| AppError::Startup(e.to_string()))?);
+            }
+            if let (Some(sink), Some(recorder)) = (sink, recorder) {
+                let lost = sink.lost();
+                drop(sink);
+                let path = recorder.path().display().to_string();
+                let report = recorder
+                    .finish()
+                    .map_err(|e| AppError::Startup(format!("{path}: recording failed: {e}")))?;
+                if lost > 0 {
+                    tracing::warn!(lost, "recorder queue overflowed: {lost} cycles are missing from {path}");
+                }
+                summary.recording = Some(RecordingSummary { path, rows: report.rows, lost });
+            }
+            (summary, ending)
         }
-    }
-    if let Err(e) = ctl.stop() {
-        tracing::warn!("disabling command failed: {e}");
-    }
-    let mut summary = Summary::new(&preset, "in-process", ctl.stats());
-    if let (Some(sink), Some(recorder)) = (sink, recorder) {
-        let lost = sink.lost();
-        drop(sink);
-        let path = recorder.path().display().to_string();
-        let report = recorder
-            .finish()
-            .map_err(|e| AppError::Startup(format!("{path}: recording failed: {e}")))?;
-        summary.recording = Some(RecordingSummary {
-            path,
-            rows: report.rows,
-            lost,
-        });
-    }
+        Err(e) => return Err(e),
+    };
     #[allow(clippy::print_stdout)]
     {
         print!("{}", summary.table(&preset));
     }
     if let Some(path) = &cli.summary_json {
-        let text =
-            serde_json::to_string_pretty(&summary).map_err(|e| AppError::Startup(e.to_string()))?;
-        std::fs::write(path, text + "\n").map_err(|e| {
-            AppError::Startup(format!("{}: cannot write summary: {e}", path.display()))
-        })?;
+        let text = serde_json::to_string_pretty(&summary).map_err(|e| AppError::Startup(e.to_string()))?;
+        std::fs::write(path, text + "\n")
+            .map_err(|e| AppError::Startup(format!("{}: cannot write summary: {e}", path.display())))?;
     }
-    result?;
-    Ok(summary)
+    match ending {
+        Ending::Completed => Ok(summary),
+        Ending::Interrupted => {
+            tracing::info!("interrupted: drive disabled, run stopped early");
+            Ok(summary)
+        }
+        Ending::Overrun { cycle, late_ns } => Err(AppError::Overrun { cycle, late_ns }),
+        Ending::Failed(e) => Err(e.into()),
+    }
 }
 
 fn main() -> ExitCode {
@@ -167,10 +257,15 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match run(&cli) {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
+        eprintln!("error: cannot install the Ctrl-C handler: {e}");
+        return ExitCode::FAILURE;
+    }
+    match run(&cli, stop) {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e}");
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }

@@ -67,6 +67,11 @@ impl<D: DriveDevice> DeviceServer<D> {
         &mut self.device
     }
 
+    /// The control period, ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
     /// Commands answered so far (handshakes included).
     pub fn served(&self) -> u64 {
         self.served

@@ -1,0 +1,162 @@
+//! The loop that owns time, and the real-time thread set-up around it.
+//!
+//! Two pacings over the same [`Controller`] and backend:
+//! - [`Pacing::Lockstep`]: cycles back to back, as fast as controller and drive go; the
+//!   drive advances one period per command. Soak tests and reproductions.
+//! - [`Pacing::Realtime`]: one cycle per period on an absolute `CLOCK_MONOTONIC`
+//!   deadline (`clock_nanosleep(TIMER_ABSTIME)`), so that the period does not drift with
+//!   the work done. Wake-up latency, compute, exchange and period are measured every
+//!   cycle into fixed histograms ([`TimingStats`]); an overrun (the work ending after
+//!   the next deadline) is counted and then either skips to the next free deadline or
+//!   stops the run, as configured.
+//!
+//! The loop neither allocates nor logs: records go to the [`RecordSink`] queue, and the
+//! few events a person must hear of (overruns, a drive fault) are counted here and
+//! logged by the caller's thread afterwards.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use hal::DriveBackend;
+
+use crate::cycle::{Clock, Controller, NoClock, RunError};
+use crate::recorder::RecordSink;
+use crate::timing::TimingStats;
+
+/// What to do when a cycle's work ends after the next deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OverrunPolicy {
+    /// Count it and continue at the next deadline still ahead (the trajectory time
+    /// skips the missed periods).
+    Skip,
+    /// Count it and stop the run with the drive disabled.
+    Stop,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pacing {
+    Lockstep,
+    Realtime { period_ns: u64, overrun: OverrunPolicy },
+}
+
+/// Why a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// All requested cycles ran.
+    Completed,
+    /// The stop flag was raised (Ctrl-C, a supervisor).
+    Interrupted,
+    /// An overrun under [`OverrunPolicy::Stop`].
+    Overrun { cycle: u64, late_ns: u64 },
+    /// The drive or the transport failed.
+    Failed(RunError),
+}
+
+/// `CLOCK_MONOTONIC` in ns.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MonotonicClock;
+
+impl Clock for MonotonicClock {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until the absolute `CLOCK_MONOTONIC` time `deadline_ns`.
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: a plain syscall on a timespec we own; no out-pointer with TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())
+        };
+        if rc != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// Runs up to `cycles` cycles (the controller must be started). Never allocates.
+pub fn run<B: DriveBackend>(
+    ctl: &mut Controller<B>,
+    cycles: u64,
+    pacing: Pacing,
+    mut sink: Option<&mut RecordSink>,
+    stop: &AtomicBool,
+    timing: &mut TimingStats,
+) -> Ending {
+    match pacing {
+        Pacing::Lockstep => {
+            for _ in 0..cycles {
+                if stop.load(Ordering::Relaxed) {
+                    return Ending::Interrupted;
+                }
+                match ctl.cycle(&NoClock) {
+                    Ok(rec) => {
+                        if let Some(s) = sink.as_deref_mut() {
+                            s.push(&rec);
+                        }
+                    }
+                    Err(e) => return Ending::Failed(e),
+                }
+            }
+            Ending::Completed
+        }
+        Pacing::Realtime { period_ns, overrun } => {
+            let clock = MonotonicClock;
+            let mut deadline = monotonic_ns() + period_ns;
+            let mut last_wake: Option<u64> = None;
+            for _ in 0..cycles {
+                if stop.load(Ordering::Relaxed) {
+                    return Ending::Interrupted;
+                }
+                sleep_until_ns(deadline);
+                let woke = monotonic_ns();
+                let cycle = ctl.cycles();
+                let mut rec = match ctl.cycle(&clock) {
+                    Ok(rec) => rec,
+                    Err(e) => return Ending::Failed(e),
+                };
+                rec.timing.wake_latency_ns = woke as i64 - deadline as i64;
+                rec.timing.period_ns = last_wake.map_or(0, |w| woke - w);
+                last_wake = Some(woke);
+                timing.cycles += 1;
+                timing.wake_latency.add(rec.timing.wake_latency_ns, cycle);
+                timing.compute.add(rec.timing.compute_ns as i64, cycle);
+                timing.exchange.add(rec.timing.exchange_ns as i64, cycle);
+                if rec.timing.period_ns > 0 {
+                    timing.period.add(rec.timing.period_ns as i64, cycle);
+                }
+                if let Some(s) = sink.as_deref_mut() {
+                    s.push(&rec);
+                }
+                deadline += period_ns;
+                let done = monotonic_ns();
+                if done > deadline {
+                    timing.overruns += 1;
+                    match overrun {
+                        OverrunPolicy::Stop => {
+                            return Ending::Overrun { cycle, late_ns: done - deadline };
+                        }
+                        OverrunPolicy::Skip => {
+                            let missed = (done - deadline) / period_ns + 1;
+                            timing.skipped_periods += missed;
+                            ctl.skip_periods(missed);
+                            deadline += missed * period_ns;
+                        }
+                    }
+                }
+            }
+            Ending::Completed
+        }
+    }
+}
