@@ -1,1 +1,110 @@
+//! The real-time path allocates nothing: a counting global allocator, armed per thread,
+//! over many cycles of the law and the in-process exchange, and over thousands of
+//! real-time cycles with the recorder on.
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::AtomicBool;
+
+use controller::NoClock;
+use controller::recorder::{Layout as RecLayout, Overflow, Recorder};
+use controller::runtime::{self, Ending, OverrunPolicy, Pacing};
+use controller::timing::TimingStats;
+use tdc_tests::{in_process, preset};
+
+struct Counting;
+
+thread_local! {
+    /// Counting is per thread: tests run in parallel, and only the armed thread's own
+    /// allocations are its business.
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn note() {
+    if ARMED.with(Cell::get) {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+    }
+}
+
+// SAFETY: forwards to the system allocator; the counter has no effect on allocation.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Counts allocations (and frees) made by this thread inside `f`.
+fn count<R>(f: impl FnOnce() -> R) -> (u64, R) {
+    let before = ALLOCATIONS.with(Cell::get);
+    ARMED.with(|a| a.set(true));
+    let r = f();
+    ARMED.with(|a| a.set(false));
+    (ALLOCATIONS.with(Cell::get) - before, r)
+}
+
+#[test]
+fn the_counter_sees_an_allocation() {
+    // The instrument works: a Vec inside `count` is seen.
+    let (n, v) = count(|| vec![1u8; 64]);
+    assert!(n >= 1 && v.len() == 64);
+}
+
+#[test]
+fn law_and_in_process_exchange_allocate_nothing() {
+    for (name, law) in [("pendulum", "tdc"), ("pendulum", "tdcge"), ("jtm10", "tdcsa"), ("jtm10", "tdcge")] {
+        let p = preset(name, &[&format!("controller.law=\"{law}\""), "plant.noise_counts=0.5"]);
+        let mut ctl = in_process(&p);
+        ctl.start().expect("handshake");
+        let (n, ok) = count(|| (0..20_000).all(|_| ctl.cycle(&NoClock).is_ok()));
+        assert!(ok);
+        assert_eq!(n, 0, "{name}/{law}: {n} allocations in 20 000 cycles");
+    }
+}
+
+#[test]
+fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
+    let p = preset("pendulum", &[]);
+    let mut ctl = in_process(&p);
+    let dir = std::env::temp_dir().join(format!("tdc-alloc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let path = dir.join("rt.csv");
+    let layout = RecLayout { axis_names: vec!["joint1".into()], timing: true };
+    let (mut sink, recorder) = Recorder::start(&path, layout, 1 << 12, Overflow::DropAndCount).expect("recorder");
+    let stop = AtomicBool::new(false);
+    let mut timing = TimingStats::default();
+    ctl.start().expect("handshake");
+    let cycles = 3000;
+    let pacing = Pacing::Realtime { period_ns: 1_000_000, overrun: OverrunPolicy::Skip };
+    let (n, ending) = std::thread::scope(|s| {
+        s.spawn(|| count(|| runtime::run(&mut ctl, cycles, pacing, Some(&mut sink), &stop, &mut timing)))
+            .join()
+            .expect("loop thread")
+    });
+    assert_eq!(ending, Ending::Completed);
+    assert_eq!(n, 0, "{n} allocations on the real-time thread in {cycles} cycles");
+    // Every cycle reached the writer (or was counted as lost: never silently gone).
+    let lost = sink.lost();
+    drop(sink);
+    let rows = recorder.finish().expect("writer").rows;
+    assert_eq!(rows + lost, timing.cycles, "rows {rows} + lost {lost}");
+    assert_eq!(timing.cycles + timing.skipped_periods, ctl.cycles());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,1 +1,98 @@
+//! Every shipped preset loads, and bad input is refused with a message that names the
+//! key, the value and what is allowed.
 
+use config::{ConfigError, Source};
+
+fn load_err(name: &str, overrides: &[&str]) -> String {
+    let source = Source::embedded(name).expect("embedded");
+    let overrides: Vec<String> = overrides.iter().map(|s| (*s).to_owned()).collect();
+    match config::load(&source, &overrides) {
+        Ok(_) => panic!("{overrides:?} was accepted"),
+        Err(e) => e.to_string(),
+    }
+}
+
+fn assert_mentions(msg: &str, parts: &[&str]) {
+    for p in parts {
+        assert!(msg.contains(p), "error {msg:?} does not mention {p:?}");
+    }
+}
+
+#[test]
+fn every_embedded_preset_loads() {
+    for (name, _) in config::EMBEDDED {
+        let source = Source::embedded(name).expect("embedded");
+        config::load(&source, &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+}
+
+#[test]
+fn the_preset_files_load_from_disk_like_the_embedded_ones() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/presets");
+    for (name, _) in config::EMBEDDED {
+        let from_file = config::load(&Source::file(&dir.join(format!("{name}.toml"))).expect("read"), &[]).expect("valid");
+        assert_eq!(from_file.name(), name);
+    }
+}
+
+#[test]
+fn an_unknown_key_is_refused_by_name() {
+    let msg = load_err("pendulum", &["controller.joint.0.k_gee=3.0"]);
+    assert_mentions(&msg, &["<embedded pendulum>", "controller.joint[0]", "unknown field `k_gee`", "k_ge_per_s"]);
+    let msg = load_err("jtm10", &["plant.frobnicate=1"]);
+    assert_mentions(&msg, &["unknown field `frobnicate`"]);
+}
+
+#[test]
+fn a_negative_gain_is_refused_with_the_allowed_range() {
+    let msg = load_err("pendulum", &["controller.joint.0.k_ge_per_s=-5.0"]);
+    assert_mentions(&msg, &["controller.joint[0].k_ge_per_s", "-5", "[0, 1000)"]);
+    let msg = load_err("jtm10", &["controller.joint.0.natural_frequency_rad_s=-1.0"]);
+    assert_mentions(&msg, &["natural_frequency_rad_s", "-1", "(0,"]);
+}
+
+#[test]
+fn nan_and_infinity_are_refused() {
+    let msg = load_err("pendulum", &["controller.joint.0.mbar=nan"]);
+    assert_mentions(&msg, &["controller.joint[0].mbar", "NaN"]);
+    let msg = load_err("jtm10", &["plant.friction.0.coulomb=inf"]);
+    assert_mentions(&msg, &["plant.friction[0].coulomb", "inf", "finite"]);
+}
+
+#[test]
+fn mbar_outside_the_stability_bound_is_refused() {
+    // Pendulum: M = m·l² = 1, so 0 < M̄ < 2.
+    let msg = load_err("pendulum", &["controller.joint.0.mbar=2.5"]);
+    assert_mentions(&msg, &["controller.joint[0].mbar", "2.5", "0 < mbar < 2·M = 2"]);
+    let msg = load_err("pendulum", &["controller.joint.0.mbar=0.0"]);
+    assert_mentions(&msg, &["controller.joint[0].mbar", "0 < mbar"]);
+    // JTM10: M = M·R_i/K_T = 2.85 V per m/s².
+    let msg = load_err("jtm10", &["controller.joint.0.mbar=6.0"]);
+    assert_mentions(&msg, &["controller.joint[0].mbar", "6", "2.85"]);
+    // Inside the bound is fine.
+    let source = Source::embedded("pendulum").expect("embedded");
+    assert!(config::load(&source, &["controller.joint.0.mbar=1.9".to_owned()]).is_ok());
+}
+
+#[test]
+fn bad_choices_and_overrides_name_what_is_allowed() {
+    assert_mentions(&load_err("pendulum", &["controller.law=\"pid\""]), &["controller.law", "\"pid\"", "\"tdcge\""]);
+    assert_mentions(&load_err("pendulum", &["plant.substep_s=0.0003"]), &["plant.substep_s", "whole number"]);
+    assert_mentions(&load_err("pendulum", &["runtime.priority=120"]), &["runtime.priority", "120", "99"]);
+    assert_mentions(&load_err("pendulum", &["controller.joint.3.mbar=1.0"]), &["--set", "index 3 out of range"]);
+    assert_mentions(&load_err("pendulum", &["no_equals_sign"]), &["--set no_equals_sign", "key=value"]);
+    assert_mentions(&load_err("jtm10", &["plant.friction.0.stiction=1.0"]), &["plant.friction[0].stiction", "≥ coulomb"]);
+}
+
+#[test]
+fn a_syntax_error_names_the_file() {
+    let dir = std::env::temp_dir().join(format!("tdc-presets-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let path = dir.join("broken.toml");
+    std::fs::write(&path, "name = \"x\"\n[drive\n").expect("write");
+    let err = config::load(&Source::file(&path).expect("read"), &[]).expect_err("broken");
+    assert!(matches!(err, ConfigError::Syntax { .. }));
+    assert!(err.to_string().contains("broken.toml"), "{err}");
+    let missing = Source::file(&dir.join("absent.toml")).expect_err("absent");
+    assert!(missing.to_string().contains("absent.toml"), "{missing}");
+}

@@ -1,10 +1,36 @@
 //! Shared helpers for the integration tests in this folder.
 
 use config::{Preset, Source};
+use controller::cycle::{Controller, CycleRecord, NoClock, TrackingStats};
+use hal::InProcess;
+use plant_sim::SimPlant;
 
 /// Loads an embedded preset with overrides, panicking with the error text.
 pub fn preset(name: &str, overrides: &[&str]) -> Preset {
     let source = Source::embedded(name).unwrap_or_else(|| panic!("no embedded preset {name}"));
     let overrides: Vec<String> = overrides.iter().map(|s| (*s).to_owned()).collect();
     config::load(&source, &overrides).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A controller on the in-process simulator of the preset.
+pub fn in_process(preset: &Preset) -> Controller<InProcess<SimPlant>> {
+    let plant = SimPlant::from_preset(preset).expect("simulated plant");
+    Controller::new(preset, InProcess::new(plant, preset.controller.period_s))
+}
+
+/// Runs the preset's full duration in-process; returns the stats and every record.
+pub fn run_in_process(preset: &Preset) -> (TrackingStats, Vec<CycleRecord>) {
+    let mut ctl = in_process(preset);
+    ctl.start().expect("handshake");
+    let cycles = (preset.controller.duration_s / preset.controller.period_s).round() as usize;
+    let mut records = Vec::with_capacity(cycles);
+    for _ in 0..cycles {
+        records.push(ctl.cycle(&NoClock).expect("cycle"));
+    }
+    (*ctl.stats(), records)
+}
+
+/// Maximum absolute error of joint 0 from a run of `name` with `overrides`.
+pub fn max_error(name: &str, overrides: &[&str]) -> f64 {
+    run_in_process(&preset(name, overrides)).0.joint[0].max_abs_error
 }
