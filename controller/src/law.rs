@@ -243,7 +243,10 @@ mod tests {
         // error of eq. (11). Choose ε(k) = sin(ω t).
         let mut h = 0.0;
         let r = Reference::default();
-        let n = (40.0 * core::f64::consts::TAU / omega / l) as usize + 20_000;
+        // Settle for 20 s, then fit over whole periods covering at least 5 s.
+        let period_steps = core::f64::consts::TAU / omega / l;
+        let window = ((5.0 / l / period_steps).ceil() * period_steps) as usize;
+        let n = 20_000 + window;
         let (mut se, mut ce, mut st, mut ct) = (0.0, 0.0, 0.0, 0.0);
         let mut count = 0usize;
         let mut edot_prev = 0.0;
@@ -259,7 +262,7 @@ mod tests {
             let e_ddot = (e_dot - edot_prev) / l;
             let eps_tilde = -(e_ddot + 20.0 * e_dot + 100.0 * e);
             edot_prev = e_dot;
-            if k > n - (20.0 * core::f64::consts::TAU / omega / l) as usize {
+            if k >= n - window {
                 let (s, c) = (omega * t).sin_cos();
                 se += eps * s;
                 ce += eps * c;
@@ -274,8 +277,10 @@ mod tests {
 
     #[test]
     fn gradient_estimator_is_the_high_pass_filter_of_eq_20() {
+        // Frequencies well below the sampling rate (ωL ≤ 0.1), where the discrete loop
+        // is close to the continuous analysis of section 3.2.
         let k = 50.0;
-        for omega in [5.0, 25.0, 50.0, 100.0, 250.0] {
+        for omega in [2.0, 10.0, 25.0, 50.0, 100.0] {
             let measured = estimator_gain(k, omega);
             let r = omega / k;
             let formula = r / (1.0 + r * r).sqrt();
