@@ -46,6 +46,11 @@ pub struct CycleTiming {
 /// Everything recorded about one cycle. `Copy`, fixed size.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct CycleRecord {
+    /// Sequence number of the command this cycle sent: 1, 2, 3… with no gap, so that a
+    /// reader can prove a recording has every cycle exactly once.
+    pub seq: u64,
+    /// Period index on the trajectory's clock (t = cycle·L); jumps when a real-time run
+    /// skips periods after an overrun.
     pub cycle: u64,
     pub t_s: f64,
     pub reference: [f64; MAX_AXES],
@@ -234,6 +239,7 @@ impl<B: DriveBackend> Controller<B> {
         cmd.value = out.command;
         let t1 = clock.now_ns();
         let record = CycleRecord {
+            seq: self.seq,
             cycle: self.cycle,
             t_s: t,
             reference: reference.pos,

@@ -81,7 +81,12 @@ fn load(cli: &Cli) -> Result<Preset, ConfigError> {
         })?,
     };
     let mut overrides = Vec::new();
-    let quoted = [("controller.law", &cli.law), ("runtime.backend", &cli.backend), ("runtime.mode", &cli.mode), ("runtime.service_prefix", &cli.service_prefix)];
+    let quoted = [
+        ("controller.law", &cli.law),
+        ("runtime.backend", &cli.backend),
+        ("runtime.mode", &cli.mode),
+        ("runtime.service_prefix", &cli.service_prefix),
+    ];
     for (key, value) in quoted {
         if let Some(v) = value {
             overrides.push(format!("{key}={}", toml_string(v)));
@@ -104,9 +109,15 @@ fn open_backend(preset: &Preset) -> Result<(Backend, &'static str), AppError> {
     match preset.runtime.backend {
         BackendKind::InProcess => {
             let plant = SimPlant::from_preset(preset).map_err(|_| {
-                AppError::Startup(format!("plant model of preset {} cannot be simulated", preset.name()))
+                AppError::Startup(format!(
+                    "plant model of preset {} cannot be simulated",
+                    preset.name()
+                ))
             })?;
-            Ok((Box::new(InProcess::new(plant, preset.controller.period_s)), "in-process"))
+            Ok((
+                Box::new(InProcess::new(plant, preset.controller.period_s)),
+                "in-process",
+            ))
         }
         BackendKind::Iceoryx2 => Err(AppError::Startup(
             "runtime.backend = \"iceoryx2\": this build has no shared-memory backend".into(),
@@ -151,12 +162,20 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     let (sink, recorder) = match &cli.record {
         Some(path) => {
             let layout = Layout {
-                axis_names: (0..preset.axes()).map(|i| preset.drive.axis[i].name().to_owned()).collect(),
+                axis_names: (0..preset.axes())
+                    .map(|i| preset.drive.axis[i].name().to_owned())
+                    .collect(),
                 timing: realtime,
             };
-            let overflow = if realtime { Overflow::DropAndCount } else { Overflow::Wait };
+            let overflow = if realtime {
+                Overflow::DropAndCount
+            } else {
+                Overflow::Wait
+            };
             let (s, r) = Recorder::start(path, layout, preset.runtime.record_queue, overflow)
-                .map_err(|e| AppError::Startup(format!("{}: cannot create recording: {e}", path.display())))?;
+                .map_err(|e| {
+                    AppError::Startup(format!("{}: cannot create recording: {e}", path.display()))
+                })?;
             (Some(s), Some(r))
         }
         None => (None, None),
@@ -205,12 +224,23 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
         .join()
         .map_err(|_| AppError::Startup("control thread panicked".into()))?;
     let (summary, ending) = match result {
-        Ok(LoopResult { ctl, sink, timing, ending }) => {
+        Ok(LoopResult {
+            ctl,
+            sink,
+            timing,
+            ending,
+        }) => {
             let mut summary = Summary::new(&preset, backend_name, ctl.stats());
             if realtime {
                 let t = timing.summary();
-                tracing::info!(overruns = t.overruns, skipped = t.skipped_periods, wake_p99_us = t.wake_latency.p99_us, "timing");
-                summary.timing = Some(serde_json::to_value(t).map_err(|e| AppError::Startup(e.to_string()))?);
+                tracing::info!(
+                    overruns = t.overruns,
+                    skipped = t.skipped_periods,
+                    wake_p99_us = t.wake_latency.p99_us,
+                    "timing"
+                );
+                summary.timing =
+                    Some(serde_json::to_value(t).map_err(|e| AppError::Startup(e.to_string()))?);
             }
             if let (Some(sink), Some(recorder)) = (sink, recorder) {
                 let lost = sink.lost();
@@ -220,9 +250,16 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
                     .finish()
                     .map_err(|e| AppError::Startup(format!("{path}: recording failed: {e}")))?;
                 if lost > 0 {
-                    tracing::warn!(lost, "recorder queue overflowed: {lost} cycles are missing from {path}");
+                    tracing::warn!(
+                        lost,
+                        "recorder queue overflowed: {lost} cycles are missing from {path}"
+                    );
                 }
-                summary.recording = Some(RecordingSummary { path, rows: report.rows, lost });
+                summary.recording = Some(RecordingSummary {
+                    path,
+                    rows: report.rows,
+                    lost,
+                });
             }
             (summary, ending)
         }
@@ -233,9 +270,11 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
         print!("{}", summary.table(&preset));
     }
     if let Some(path) = &cli.summary_json {
-        let text = serde_json::to_string_pretty(&summary).map_err(|e| AppError::Startup(e.to_string()))?;
-        std::fs::write(path, text + "\n")
-            .map_err(|e| AppError::Startup(format!("{}: cannot write summary: {e}", path.display())))?;
+        let text =
+            serde_json::to_string_pretty(&summary).map_err(|e| AppError::Startup(e.to_string()))?;
+        std::fs::write(path, text + "\n").map_err(|e| {
+            AppError::Startup(format!("{}: cannot write summary: {e}", path.display()))
+        })?;
     }
     match ending {
         Ending::Completed => Ok(summary),

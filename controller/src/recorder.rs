@@ -1,5 +1,6 @@
 //! The cycle recorder: every cycle's [`CycleRecord`] goes through a lock-free bounded
-//! SPSC queue (`rtrb`) to a writer thread that formats and writes it. The control
+//! SPSC queue (`rtrb`) to a writer thread that formats and writes it, as CSV or as MCAP
+//! ([`Format`], chosen by the file name). The control
 //! thread never formats, never blocks on I/O, never allocates.
 //!
 //! When the queue is full the [`Overflow`] policy decides: a lockstep run waits for the
@@ -99,6 +100,7 @@ impl Recorder {
         capacity: usize,
         overflow: Overflow,
     ) -> std::io::Result<(RecordSink, Self)> {
+        let format = Format::of(path);
         let file = File::create(path)?;
         let (producer, consumer) = rtrb::RingBuffer::new(capacity);
         let written = Arc::new(AtomicU64::new(0));
@@ -106,9 +108,10 @@ impl Recorder {
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
-                write_csv(
+                write_rows(
                     consumer,
                     BufWriter::with_capacity(1 << 20, file),
+                    format,
                     &layout,
                     &counter,
                 )
@@ -145,58 +148,207 @@ impl Recorder {
     }
 }
 
-fn write_csv(
+/// File format of a recording, from the file name: `.mcap` is MCAP (opens directly in
+/// Foxglove and PlotJuggler: one JSON message per cycle on topic `/tdc/cycle`), anything
+/// else CSV.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Csv,
+    Mcap,
+}
+
+impl Format {
+    pub fn of(path: &Path) -> Self {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some(e) if e.eq_ignore_ascii_case("mcap") => Self::Mcap,
+            _ => Self::Csv,
+        }
+    }
+}
+
+/// One output format, on the writer thread.
+trait RowWriter {
+    fn row(&mut self, r: &CycleRecord) -> std::io::Result<()>;
+    fn finish(self: Box<Self>) -> std::io::Result<()>;
+}
+
+struct Csv {
+    out: BufWriter<File>,
+    axes: usize,
+    timing: bool,
+}
+
+impl Csv {
+    fn new(mut out: BufWriter<File>, layout: &Layout) -> std::io::Result<Self> {
+        write!(out, "seq,cycle,t_s")?;
+        for name in &layout.axis_names {
+            write!(
+                out,
+                ",{name}_ref,{name}_pos,{name}_err,{name}_cmd,{name}_eps_hat"
+            )?;
+        }
+        if layout.timing {
+            write!(out, ",wake_latency_ns,compute_ns,exchange_ns,period_ns")?;
+        }
+        writeln!(out)?;
+        Ok(Self {
+            out,
+            axes: layout.axis_names.len(),
+            timing: layout.timing,
+        })
+    }
+}
+
+impl RowWriter for Csv {
+    fn row(&mut self, r: &CycleRecord) -> std::io::Result<()> {
+        let out = &mut self.out;
+        write!(out, "{},{},{}", r.seq, r.cycle, r.t_s)?;
+        for i in 0..self.axes {
+            write!(
+                out,
+                ",{},{},{},{},{}",
+                r.reference[i], r.position[i], r.error[i], r.command[i], r.eps_hat[i]
+            )?;
+        }
+        if self.timing {
+            let t = r.timing;
+            write!(
+                out,
+                ",{},{},{},{}",
+                t.wake_latency_ns, t.compute_ns, t.exchange_ns, t.period_ns
+            )?;
+        }
+        writeln!(out)
+    }
+
+    fn finish(self: Box<Self>) -> std::io::Result<()> {
+        let mut out = self.out;
+        out.flush()?;
+        out.into_inner().map_err(|e| e.into_error())?.sync_all()
+    }
+}
+
+struct Mcap {
+    writer: mcap::Writer<BufWriter<File>>,
+    channel: u16,
+    axis_names: Vec<String>,
+    timing: bool,
+    buf: Vec<u8>,
+}
+
+fn mcap_err(e: mcap::McapError) -> std::io::Error {
+    std::io::Error::other(e.to_string())
+}
+
+impl Mcap {
+    const TOPIC: &'static str = "/tdc/cycle";
+
+    fn new(out: BufWriter<File>, layout: &Layout) -> std::io::Result<Self> {
+        let mut writer = mcap::WriteOptions::new()
+            .compression(None)
+            .profile("")
+            .create(out)
+            .map_err(mcap_err)?;
+        let schema = serde_json::json!({
+            "type": "object",
+            "title": "tdc.Cycle",
+            "properties": {
+                "seq": {"type": "integer"},
+                "cycle": {"type": "integer"},
+                "t_s": {"type": "number"},
+                "joints": {"type": "object", "description": "per joint: ref, pos, err, cmd, eps_hat (SI)"},
+                "timing_ns": {"type": "object"}
+            }
+        });
+        let schema_id = writer
+            .add_schema("tdc.Cycle", "jsonschema", schema.to_string().as_bytes())
+            .map_err(mcap_err)?;
+        let channel = writer
+            .add_channel(
+                schema_id,
+                Self::TOPIC,
+                "json",
+                &std::collections::BTreeMap::new(),
+            )
+            .map_err(mcap_err)?;
+        Ok(Self {
+            writer,
+            channel,
+            axis_names: layout.axis_names.clone(),
+            timing: layout.timing,
+            buf: Vec::with_capacity(1024),
+        })
+    }
+}
+
+impl RowWriter for Mcap {
+    fn row(&mut self, r: &CycleRecord) -> std::io::Result<()> {
+        let mut joints = serde_json::Map::new();
+        for (i, name) in self.axis_names.iter().enumerate() {
+            joints.insert(
+                name.clone(),
+                serde_json::json!({
+                    "ref": r.reference[i], "pos": r.position[i], "err": r.error[i],
+                    "cmd": r.command[i], "eps_hat": r.eps_hat[i]
+                }),
+            );
+        }
+        let mut msg =
+            serde_json::json!({"seq": r.seq, "cycle": r.cycle, "t_s": r.t_s, "joints": joints});
+        if self.timing {
+            let t = r.timing;
+            msg["timing_ns"] = serde_json::json!({
+                "wake_latency": t.wake_latency_ns, "compute": t.compute_ns,
+                "exchange": t.exchange_ns, "period": t.period_ns
+            });
+        }
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, &msg).map_err(std::io::Error::other)?;
+        let time_ns = (r.t_s * 1e9).round() as u64;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel,
+            sequence: r.seq as u32,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, &self.buf)
+            .map_err(mcap_err)
+    }
+
+    fn finish(self: Box<Self>) -> std::io::Result<()> {
+        let mut writer = self.writer;
+        writer.finish().map_err(mcap_err)?;
+        let mut out = writer.into_inner();
+        out.flush()?;
+        out.into_inner().map_err(|e| e.into_error())?.sync_all()
+    }
+}
+
+fn write_rows(
     mut consumer: rtrb::Consumer<CycleRecord>,
-    mut out: BufWriter<File>,
+    out: BufWriter<File>,
+    format: Format,
     layout: &Layout,
     written: &AtomicU64,
 ) -> std::io::Result<WriterReport> {
-    write!(out, "cycle,t_s")?;
-    for name in &layout.axis_names {
-        write!(
-            out,
-            ",{name}_ref,{name}_pos,{name}_err,{name}_cmd,{name}_eps_hat"
-        )?;
-    }
-    if layout.timing {
-        write!(out, ",wake_latency_ns,compute_ns,exchange_ns,period_ns")?;
-    }
-    writeln!(out)?;
-    let axes = layout.axis_names.len();
+    let mut writer: Box<dyn RowWriter> = match format {
+        Format::Csv => Box::new(Csv::new(out, layout)?),
+        Format::Mcap => Box::new(Mcap::new(out, layout)?),
+    };
     let mut rows = 0u64;
     loop {
         match consumer.pop() {
             Ok(r) => {
-                write!(out, "{},{}", r.cycle, r.t_s)?;
-                for i in 0..axes {
-                    write!(
-                        out,
-                        ",{},{},{},{},{}",
-                        r.reference[i], r.position[i], r.error[i], r.command[i], r.eps_hat[i]
-                    )?;
-                }
-                if layout.timing {
-                    let t = r.timing;
-                    write!(
-                        out,
-                        ",{},{},{},{}",
-                        t.wake_latency_ns, t.compute_ns, t.exchange_ns, t.period_ns
-                    )?;
-                }
-                writeln!(out)?;
+                writer.row(&r)?;
                 rows += 1;
                 written.store(rows, Ordering::Relaxed);
             }
-            Err(_) if consumer.is_abandoned() => {
-                // The producer is gone; one last look for records pushed before it left.
-                if consumer.is_empty() {
-                    break;
-                }
-            }
+            // The producer is gone and everything it pushed has been written.
+            Err(_) if consumer.is_abandoned() && consumer.is_empty() => break,
             Err(_) => std::thread::sleep(Duration::from_micros(500)),
         }
     }
-    out.flush()?;
-    out.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+    writer.finish()?;
     Ok(WriterReport { rows })
 }

@@ -74,7 +74,9 @@ impl Preflight {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("real-time setting {setting} failed: wanted {wanted}, got {got} (set runtime.allow_degraded = true to run anyway)")]
+#[error(
+    "real-time setting {setting} failed: wanted {wanted}, got {got} (set runtime.allow_degraded = true to run anyway)"
+)]
 pub struct RtError {
     pub setting: &'static str,
     pub wanted: String,
@@ -96,7 +98,11 @@ pub fn apply(s: &RtSettings) -> Result<Preflight, RtError> {
         checks.push(Check {
             setting: "mlockall",
             wanted: "MCL_CURRENT|MCL_FUTURE".into(),
-            got: if rc == 0 { format!("locked, VmLck {locked} kB") } else { errno() },
+            got: if rc == 0 {
+                format!("locked, VmLck {locked} kB")
+            } else {
+                errno()
+            },
             ok: rc == 0 && locked > 0,
         });
     }
@@ -112,14 +118,30 @@ pub fn apply(s: &RtSettings) -> Result<Preflight, RtError> {
             let err = if rc == 0 { String::new() } else { errno() };
             let mut now: libc::cpu_set_t = std::mem::zeroed();
             libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut now);
-            let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &now)).collect();
-            (rc, if rc == 0 { format!("{cpus:?}") } else { format!("{err}; now {cpus:?}") })
+            let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &now))
+                .collect();
+            (
+                rc,
+                if rc == 0 {
+                    format!("{cpus:?}")
+                } else {
+                    format!("{err}; now {cpus:?}")
+                },
+            )
         };
-        checks.push(Check { setting: "cpu_affinity", wanted: format!("[{cpu}]"), ok: rc == 0 && got == format!("[{cpu}]"), got });
+        checks.push(Check {
+            setting: "cpu_affinity",
+            wanted: format!("[{cpu}]"),
+            ok: rc == 0 && got == format!("[{cpu}]"),
+            got,
+        });
     }
 
     if s.priority > 0 {
-        let param = libc::sched_param { sched_priority: s.priority };
+        let param = libc::sched_param {
+            sched_priority: s.priority,
+        };
         // SAFETY: plain syscalls on the calling thread with a param we own.
         let (rc, policy, prio) = unsafe {
             let rc = libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
@@ -128,7 +150,11 @@ pub fn apply(s: &RtSettings) -> Result<Preflight, RtError> {
             libc::sched_getparam(0, &mut now);
             (rc, policy, now.sched_priority)
         };
-        let err = if rc == 0 { String::new() } else { format!("{}; ", errno()) };
+        let err = if rc == 0 {
+            String::new()
+        } else {
+            format!("{}; ", errno())
+        };
         checks.push(Check {
             setting: "sched_fifo",
             wanted: format!("SCHED_FIFO {}", s.priority),
@@ -150,7 +176,11 @@ pub fn apply(s: &RtSettings) -> Result<Preflight, RtError> {
         checks.push(Check {
             setting: "timer_slack",
             wanted: format!("{slack} ns"),
-            got: if zero_for_rt { "0 ns (an RT task has no slack)".into() } else { format!("{now} ns") },
+            got: if zero_for_rt {
+                "0 ns (an RT task has no slack)".into()
+            } else {
+                format!("{now} ns")
+            },
             ok: rc == 0 && (now as u64 == slack || zero_for_rt),
         });
     }
@@ -165,10 +195,17 @@ pub fn apply(s: &RtSettings) -> Result<Preflight, RtError> {
         });
     }
 
-    let preflight = Preflight { checks, system: system() };
+    let preflight = Preflight {
+        checks,
+        system: system(),
+    };
     if !s.allow_degraded {
         if let Some(c) = preflight.failures().next() {
-            return Err(RtError { setting: c.setting, wanted: c.wanted.clone(), got: c.got.clone() });
+            return Err(RtError {
+                setting: c.setting,
+                wanted: c.wanted.clone(),
+                got: c.got.clone(),
+            });
         }
     }
     Ok(preflight)
@@ -235,7 +272,13 @@ pub fn system() -> SystemInfo {
         rt_runtime_us: read_i64("/proc/sys/kernel/sched_rt_runtime_us"),
         rt_period_us: read_i64("/proc/sys/kernel/sched_rt_period_us"),
         isolated_cpus: std::fs::read_to_string("/sys/devices/system/cpu/isolated")
-            .map(|s| if s.trim().is_empty() { "none".into() } else { s.trim().to_owned() })
+            .map(|s| {
+                if s.trim().is_empty() {
+                    "none".into()
+                } else {
+                    s.trim().to_owned()
+                }
+            })
             .unwrap_or_else(|_| "unknown".into()),
         online_cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
     }

@@ -35,7 +35,10 @@ pub enum OverrunPolicy {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Pacing {
     Lockstep,
-    Realtime { period_ns: u64, overrun: OverrunPolicy },
+    Realtime {
+        period_ns: u64,
+        overrun: OverrunPolicy,
+    },
 }
 
 /// Why a run ended.
@@ -62,7 +65,10 @@ impl Clock for MonotonicClock {
 }
 
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -77,7 +83,12 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     loop {
         // SAFETY: a plain syscall on a timespec we own; no out-pointer with TIMER_ABSTIME.
         let rc = unsafe {
-            libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
         };
         if rc != libc::EINTR {
             return;
@@ -145,7 +156,10 @@ pub fn run<B: DriveBackend>(
                     timing.overruns += 1;
                     match overrun {
                         OverrunPolicy::Stop => {
-                            return Ending::Overrun { cycle, late_ns: done - deadline };
+                            return Ending::Overrun {
+                                cycle,
+                                late_ns: done - deadline,
+                            };
                         }
                         OverrunPolicy::Skip => {
                             let missed = (done - deadline) / period_ns + 1;

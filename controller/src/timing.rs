@@ -27,7 +27,14 @@ impl Default for Histogram {
 impl Histogram {
     /// Allocates the bins (at start-up, never in the loop).
     pub fn new() -> Self {
-        Self { bins: Box::new([0; BINS]), overflow: 0, count: 0, sum_ns: 0.0, max_ns: 0, max_at: 0 }
+        Self {
+            bins: Box::new([0; BINS]),
+            overflow: 0,
+            count: 0,
+            sum_ns: 0.0,
+            max_ns: 0,
+            max_at: 0,
+        }
     }
 
     /// Adds one sample taken at `cycle`. Negative values (early wake-ups) count as 0.
@@ -51,6 +58,11 @@ impl Histogram {
         self.count
     }
 
+    /// Samples above the last bin.
+    pub fn overflow(&self) -> u64 {
+        self.overflow
+    }
+
     pub fn max_ns(&self) -> u64 {
         self.max_ns
     }
@@ -61,7 +73,11 @@ impl Histogram {
     }
 
     pub fn mean_ns(&self) -> f64 {
-        if self.count == 0 { 0.0 } else { self.sum_ns / self.count as f64 }
+        if self.count == 0 {
+            0.0
+        } else {
+            self.sum_ns / self.count as f64
+        }
     }
 
     /// The `q`-quantile (0..=1) in µs: the upper edge of the bin that holds it, or the
@@ -95,7 +111,11 @@ impl Histogram {
 
     /// Non-empty bins as (µs, count), for plots and side-by-side comparisons.
     pub fn nonzero_bins(&self) -> impl Iterator<Item = (usize, u64)> + '_ {
-        self.bins.iter().enumerate().filter(|(_, n)| **n > 0).map(|(i, n)| (i, *n))
+        self.bins
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| **n > 0)
+            .map(|(i, n)| (i, *n))
     }
 }
 
@@ -128,6 +148,10 @@ pub struct TimingStats {
 #[derive(Debug, Clone, Serialize)]
 pub struct TimingSummary {
     pub cycles: u64,
+    /// Wake-up latency distribution: (µs bin, count) for every non-empty 1 µs bin, and
+    /// the count above the last bin.
+    pub wake_latency_histogram_us: Vec<(usize, u64)>,
+    pub wake_latency_overflow: u64,
     pub overruns: u64,
     pub overruns_per_10k: f64,
     pub skipped_periods: u64,
@@ -141,8 +165,14 @@ impl TimingStats {
     pub fn summary(&self) -> TimingSummary {
         TimingSummary {
             cycles: self.cycles,
+            wake_latency_histogram_us: self.wake_latency.nonzero_bins().collect(),
+            wake_latency_overflow: self.wake_latency.overflow(),
             overruns: self.overruns,
-            overruns_per_10k: if self.cycles == 0 { 0.0 } else { self.overruns as f64 * 1e4 / self.cycles as f64 },
+            overruns_per_10k: if self.cycles == 0 {
+                0.0
+            } else {
+                self.overruns as f64 * 1e4 / self.cycles as f64
+            },
             skipped_periods: self.skipped_periods,
             wake_latency: self.wake_latency.summary(),
             compute: self.compute.summary(),
