@@ -69,8 +69,19 @@ fn the_counter_sees_an_allocation() {
 
 #[test]
 fn law_and_in_process_exchange_allocate_nothing() {
-    for (name, law) in [("pendulum", "tdc"), ("pendulum", "tdcge"), ("jtm10", "tdcsa"), ("jtm10", "tdcge")] {
-        let p = preset(name, &[&format!("controller.law=\"{law}\""), "plant.noise_counts=0.5"]);
+    for (name, law) in [
+        ("pendulum", "tdc"),
+        ("pendulum", "tdcge"),
+        ("jtm10", "tdcsa"),
+        ("jtm10", "tdcge"),
+    ] {
+        let p = preset(
+            name,
+            &[
+                &format!("controller.law=\"{law}\""),
+                "plant.noise_counts=0.5",
+            ],
+        );
         let mut ctl = in_process(&p);
         ctl.start().expect("handshake");
         let (n, ok) = count(|| (0..20_000).all(|_| ctl.cycle(&NoClock).is_ok()));
@@ -86,20 +97,41 @@ fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
     let dir = std::env::temp_dir().join(format!("tdc-alloc-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");
     let path = dir.join("rt.csv");
-    let layout = RecLayout { axis_names: vec!["joint1".into()], timing: true };
-    let (mut sink, recorder) = Recorder::start(&path, layout, 1 << 12, Overflow::DropAndCount).expect("recorder");
+    let layout = RecLayout {
+        axis_names: vec!["joint1".into()],
+        timing: true,
+    };
+    let (mut sink, recorder) =
+        Recorder::start(&path, layout, 1 << 12, Overflow::DropAndCount).expect("recorder");
     let stop = AtomicBool::new(false);
     let mut timing = TimingStats::default();
     ctl.start().expect("handshake");
     let cycles = 3000;
-    let pacing = Pacing::Realtime { period_ns: 1_000_000, overrun: OverrunPolicy::Skip };
+    let pacing = Pacing::Realtime {
+        period_ns: 1_000_000,
+        overrun: OverrunPolicy::Skip,
+    };
     let (n, ending) = std::thread::scope(|s| {
-        s.spawn(|| count(|| runtime::run(&mut ctl, cycles, pacing, Some(&mut sink), &stop, &mut timing)))
-            .join()
-            .expect("loop thread")
+        s.spawn(|| {
+            count(|| {
+                runtime::run(
+                    &mut ctl,
+                    cycles,
+                    pacing,
+                    Some(&mut sink),
+                    &stop,
+                    &mut timing,
+                )
+            })
+        })
+        .join()
+        .expect("loop thread")
     });
     assert_eq!(ending, Ending::Completed);
-    assert_eq!(n, 0, "{n} allocations on the real-time thread in {cycles} cycles");
+    assert_eq!(
+        n, 0,
+        "{n} allocations on the real-time thread in {cycles} cycles"
+    );
     // Every cycle reached the writer (or was counted as lost: never silently gone).
     let lost = sink.lost();
     drop(sink);

@@ -9,12 +9,33 @@ use tdc_tests::{max_error, preset, run_in_process};
 fn pendulum_tdcge_with_k_ge_50_and_100_each_cut_tdc_error_substantially() {
     let tdc = max_error("pendulum", &["controller.law=\"tdc\""]);
     for k in ["50.0", "100.0"] {
-        let ge = max_error("pendulum", &["controller.law=\"tdcge\"", &format!("controller.joint.0.k_ge_per_s={k}")]);
-        assert!(ge < 0.5 * tdc, "K_GE = {k}: TDCGE {ge:e} rad vs TDC {tdc:e} rad");
+        let ge = max_error(
+            "pendulum",
+            &[
+                "controller.law=\"tdcge\"",
+                &format!("controller.joint.0.k_ge_per_s={k}"),
+            ],
+        );
+        assert!(
+            ge < 0.5 * tdc,
+            "K_GE = {k}: TDCGE {ge:e} rad vs TDC {tdc:e} rad"
+        );
     }
     // A larger K_GE cancels more of the TDE error (Fig. 6).
-    let ge50 = max_error("pendulum", &["controller.law=\"tdcge\"", "controller.joint.0.k_ge_per_s=50.0"]);
-    let ge100 = max_error("pendulum", &["controller.law=\"tdcge\"", "controller.joint.0.k_ge_per_s=100.0"]);
+    let ge50 = max_error(
+        "pendulum",
+        &[
+            "controller.law=\"tdcge\"",
+            "controller.joint.0.k_ge_per_s=50.0",
+        ],
+    );
+    let ge100 = max_error(
+        "pendulum",
+        &[
+            "controller.law=\"tdcge\"",
+            "controller.joint.0.k_ge_per_s=100.0",
+        ],
+    );
     assert!(ge100 < ge50, "{ge100:e} !< {ge50:e}");
 }
 
@@ -25,7 +46,10 @@ fn tdc_error_peaks_just_after_the_velocity_crosses_zero() {
     let p = preset("pendulum", &["controller.law=\"tdc\""]);
     let (stats, records) = run_in_process(&p);
     let after = stats.joint[0].max_error_after_zero_velocity_s;
-    assert!(after > 0.0 && after < 0.25, "max error {after} s after the reversal");
+    assert!(
+        after > 0.0 && after < 0.25,
+        "max error {after} s after the reversal"
+    );
     // And at every reversal, not once by chance: θd = 10° sin(πt/2) reverses at
     // t = 1, 3, 5, 7 s; the error in the 300 ms after each is more than twice the
     // largest of the rest of its half period.
@@ -39,7 +63,10 @@ fn tdc_error_peaks_just_after_the_velocity_crosses_zero() {
         };
         let just_after = peak(reversal, reversal + 0.3);
         let rest = peak(reversal + 0.3, reversal + 2.0);
-        assert!(just_after > 2.0 * rest, "t = {reversal}: {just_after:e} vs {rest:e}");
+        assert!(
+            just_after > 2.0 * rest,
+            "t = {reversal}: {just_after:e} vs {rest:e}"
+        );
     }
 }
 
@@ -63,7 +90,12 @@ fn without_friction_and_with_the_true_inertia_the_error_follows_eq_4() {
     // e(t) = ė(0)·t·e^(−10 t).
     let p = preset(
         "pendulum",
-        &["controller.law=\"tdc\"", "plant.friction.0.coulomb=0.0", "plant.friction.0.stiction=0.0", "controller.duration_s=1.5"],
+        &[
+            "controller.law=\"tdc\"",
+            "plant.friction.0.coulomb=0.0",
+            "plant.friction.0.stiction=0.0",
+            "controller.duration_s=1.5",
+        ],
     );
     let (_, records) = run_in_process(&p);
     let e_dot0 = 10f64.to_radians() * std::f64::consts::FRAC_PI_2;
@@ -76,18 +108,31 @@ fn without_friction_and_with_the_true_inertia_the_error_follows_eq_4() {
     }
     // Within 3% of the transient's peak (one period of delay and the encoder's
     // 6.4 µrad quantization are the only departures).
-    assert!(worst < 0.03 * peak, "worst deviation {worst:e} rad vs peak {peak:e} rad");
+    assert!(
+        worst < 0.03 * peak,
+        "worst deviation {worst:e} rad vs peak {peak:e} rad"
+    );
     // The same check fails for a wrong law: here, a TDC whose K_P is off by 2×.
     let q = preset(
         "pendulum",
-        &["controller.law=\"tdc\"", "plant.friction.0.coulomb=0.0", "plant.friction.0.stiction=0.0", "controller.duration_s=1.5", "controller.joint.0.natural_frequency_rad_s=14.142135623730951", "controller.joint.0.damping_ratio=0.7071067811865476"],
+        &[
+            "controller.law=\"tdc\"",
+            "plant.friction.0.coulomb=0.0",
+            "plant.friction.0.stiction=0.0",
+            "controller.duration_s=1.5",
+            "controller.joint.0.natural_frequency_rad_s=14.142135623730951",
+            "controller.joint.0.damping_ratio=0.7071067811865476",
+        ],
     );
     let (_, wrong) = run_in_process(&q);
     let off = wrong
         .iter()
         .map(|r| (r.error[0] - e_dot0 * r.t_s * (-10.0 * r.t_s).exp()).abs())
         .fold(0.0, f64::max);
-    assert!(off > 0.1 * peak, "a different error dynamics must be told apart ({off:e})");
+    assert!(
+        off > 0.1 * peak,
+        "a different error dynamics must be told apart ({off:e})"
+    );
 }
 
 #[test]
@@ -119,6 +164,9 @@ fn the_same_seed_gives_a_bit_identical_run() {
     let (_, a) = run_in_process(&preset("jtm10", &overrides));
     let (_, b) = run_in_process(&preset("jtm10", &overrides));
     assert!(a == b, "two runs with one seed differ");
-    let (_, c) = run_in_process(&preset("jtm10", &["plant.noise_counts=0.7", "plant.seed=43"]));
+    let (_, c) = run_in_process(&preset(
+        "jtm10",
+        &["plant.noise_counts=0.7", "plant.seed=43"],
+    ));
     assert!(a != c, "the seed must matter when there is noise");
 }

@@ -30,7 +30,11 @@ fn every_embedded_preset_loads() {
 fn the_preset_files_load_from_disk_like_the_embedded_ones() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/presets");
     for (name, _) in config::EMBEDDED {
-        let from_file = config::load(&Source::file(&dir.join(format!("{name}.toml"))).expect("read"), &[]).expect("valid");
+        let from_file = config::load(
+            &Source::file(&dir.join(format!("{name}.toml"))).expect("read"),
+            &[],
+        )
+        .expect("valid");
         assert_eq!(from_file.name(), name);
     }
 }
@@ -38,7 +42,15 @@ fn the_preset_files_load_from_disk_like_the_embedded_ones() {
 #[test]
 fn an_unknown_key_is_refused_by_name() {
     let msg = load_err("pendulum", &["controller.joint.0.k_gee=3.0"]);
-    assert_mentions(&msg, &["<embedded pendulum>", "controller.joint[0]", "unknown field `k_gee`", "k_ge_per_s"]);
+    assert_mentions(
+        &msg,
+        &[
+            "<embedded pendulum>",
+            "controller.joint[0]",
+            "unknown field `k_gee`",
+            "k_ge_per_s",
+        ],
+    );
     let msg = load_err("jtm10", &["plant.frobnicate=1"]);
     assert_mentions(&msg, &["unknown field `frobnicate`"]);
 }
@@ -47,7 +59,10 @@ fn an_unknown_key_is_refused_by_name() {
 fn a_negative_gain_is_refused_with_the_allowed_range() {
     let msg = load_err("pendulum", &["controller.joint.0.k_ge_per_s=-5.0"]);
     assert_mentions(&msg, &["controller.joint[0].k_ge_per_s", "-5", "[0, 1000)"]);
-    let msg = load_err("jtm10", &["controller.joint.0.natural_frequency_rad_s=-1.0"]);
+    let msg = load_err(
+        "jtm10",
+        &["controller.joint.0.natural_frequency_rad_s=-1.0"],
+    );
     assert_mentions(&msg, &["natural_frequency_rad_s", "-1", "(0,"]);
 }
 
@@ -63,7 +78,10 @@ fn nan_and_infinity_are_refused() {
 fn mbar_outside_the_stability_bound_is_refused() {
     // Pendulum: M = m·l² = 1, so 0 < M̄ < 2.
     let msg = load_err("pendulum", &["controller.joint.0.mbar=2.5"]);
-    assert_mentions(&msg, &["controller.joint[0].mbar", "2.5", "0 < mbar < 2·M = 2"]);
+    assert_mentions(
+        &msg,
+        &["controller.joint[0].mbar", "2.5", "0 < mbar < 2·M = 2"],
+    );
     let msg = load_err("pendulum", &["controller.joint.0.mbar=0.0"]);
     assert_mentions(&msg, &["controller.joint[0].mbar", "0 < mbar"]);
     // JTM10: M = M·R_i/K_T = 2.85 V per m/s².
@@ -76,12 +94,30 @@ fn mbar_outside_the_stability_bound_is_refused() {
 
 #[test]
 fn bad_choices_and_overrides_name_what_is_allowed() {
-    assert_mentions(&load_err("pendulum", &["controller.law=\"pid\""]), &["controller.law", "\"pid\"", "\"tdcge\""]);
-    assert_mentions(&load_err("pendulum", &["plant.substep_s=0.0003"]), &["plant.substep_s", "whole number"]);
-    assert_mentions(&load_err("pendulum", &["runtime.priority=120"]), &["runtime.priority", "120", "99"]);
-    assert_mentions(&load_err("pendulum", &["controller.joint.3.mbar=1.0"]), &["--set", "index 3 out of range"]);
-    assert_mentions(&load_err("pendulum", &["no_equals_sign"]), &["--set no_equals_sign", "key=value"]);
-    assert_mentions(&load_err("jtm10", &["plant.friction.0.stiction=1.0"]), &["plant.friction[0].stiction", "≥ coulomb"]);
+    assert_mentions(
+        &load_err("pendulum", &["controller.law=\"pid\""]),
+        &["controller.law", "\"pid\"", "\"tdcge\""],
+    );
+    assert_mentions(
+        &load_err("pendulum", &["plant.substep_s=0.0003"]),
+        &["plant.substep_s", "whole number"],
+    );
+    assert_mentions(
+        &load_err("pendulum", &["runtime.priority=120"]),
+        &["runtime.priority", "120", "99"],
+    );
+    assert_mentions(
+        &load_err("pendulum", &["controller.joint.3.mbar=1.0"]),
+        &["--set", "index 3 out of range"],
+    );
+    assert_mentions(
+        &load_err("pendulum", &["no_equals_sign"]),
+        &["--set no_equals_sign", "key=value"],
+    );
+    assert_mentions(
+        &load_err("jtm10", &["plant.friction.0.stiction=1.0"]),
+        &["plant.friction[0].stiction", "≥ coulomb"],
+    );
 }
 
 #[test]
