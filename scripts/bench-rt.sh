@@ -20,7 +20,7 @@ if ! command -v cyclictest >/dev/null; then
 fi
 cargo build --release -p controller
 
-cyclictest -m -n -p "$prio" -i 1000 -t 1 -a "$cpu" -D "${duration}s" -h 5000 -q \
+cyclictest -m -p "$prio" -i 1000 -t 1 -a "$cpu" -D "$duration" -h 5000 -q \
     > "$out/cyclictest.txt" &
 ct=$!
 ./target/release/controller --mode realtime --duration-s "$duration" \

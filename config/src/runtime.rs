@@ -34,6 +34,10 @@ pub struct RawRuntime {
     /// Stack to pre-fault before the loop, KiB.
     #[serde(default = "default_stack")]
     pub prefault_stack_kib: usize,
+    /// Hold /dev/cpu_dma_latency at this value, µs, while running in realtime mode
+    /// (-1: leave it alone).
+    #[serde(default)]
+    pub cpu_dma_latency_us: i32,
     /// Run even if a real-time setting fails (logged loudly).
     #[serde(default)]
     pub allow_degraded: bool,
@@ -80,6 +84,7 @@ pub struct RuntimeParams {
     pub lock_memory: bool,
     pub timer_slack_ns: u64,
     pub prefault_stack_bytes: usize,
+    pub cpu_dma_latency_us: Option<i32>,
     pub allow_degraded: bool,
     pub overrun: Overrun,
     pub record_queue: usize,
@@ -131,6 +136,9 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
     if r.prefault_stack_kib > 8 * 1024 {
         return Err(fail("prefault_stack_kib", r.prefault_stack_kib.to_string(), "must be 0 to 8192 KiB"));
     }
+    if !(-1..=1_000_000).contains(&r.cpu_dma_latency_us) {
+        return Err(fail("cpu_dma_latency_us", r.cpu_dma_latency_us.to_string(), "must be -1 (leave alone) or 0 to 1000000 µs"));
+    }
     let overrun = match r.overrun.as_str() {
         "skip" => Overrun::Skip,
         "stop" => Overrun::Stop,
@@ -149,6 +157,7 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
         lock_memory: r.lock_memory,
         timer_slack_ns: r.timer_slack_ns,
         prefault_stack_bytes: r.prefault_stack_kib * 1024,
+        cpu_dma_latency_us: (r.cpu_dma_latency_us >= 0).then_some(r.cpu_dma_latency_us),
         allow_degraded: r.allow_degraded,
         overrun,
         record_queue: r.record_queue,

@@ -130,6 +130,35 @@ struct LoopResult {
     sink: Option<RecordSink>,
     timing: TimingStats,
     ending: Ending,
+    stop_error: Option<hal::HalError>,
+}
+
+fn log_preflight(preflight: &rt::Preflight) {
+    for c in &preflight.checks {
+        if c.ok {
+            tracing::info!(setting = c.setting, got = %c.got, "preflight ok");
+        } else {
+            tracing::warn!(setting = c.setting, wanted = %c.wanted, got = %c.got, "PREFLIGHT FAILED: running degraded");
+        }
+    }
+    let s = &preflight.system;
+    tracing::info!(
+        preemption = %s.preemption,
+        rt_runtime_us = ?s.rt_runtime_us,
+        isolated_cpus = %s.isolated_cpus,
+        cpus = s.online_cpus,
+        "kernel"
+    );
+    if !s.preemption.starts_with("PREEMPT_RT") {
+        tracing::warn!("kernel is not PREEMPT_RT: expect occasional missed deadlines");
+    }
+    if s.rt_runtime_us.is_some_and(|r| r >= 0) {
+        tracing::warn!(
+            "RT throttling is on (sched_rt_runtime_us = {:?}): a runaway RT thread is cut off, \
+             and so may the loop be; set it to -1 on a dedicated controller",
+            s.rt_runtime_us
+        );
+    }
 }
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
@@ -143,6 +172,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
             lock_memory: preset.runtime.lock_memory,
             timer_slack_ns: Some(preset.runtime.timer_slack_ns),
             prefault_stack_bytes: preset.runtime.prefault_stack_bytes,
+            cpu_dma_latency_us: preset.runtime.cpu_dma_latency_us,
             allow_degraded: preset.runtime.allow_degraded,
         }
     } else {
@@ -192,34 +222,44 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     );
     let mut ctl = Controller::new(&preset, backend);
     let mut sink = sink;
+    // The loop thread applies its real-time settings and hands the preflight back over a
+    // channel; everything a person reads is logged here, never on the loop thread.
+    let (preflight_tx, preflight_rx) = std::sync::mpsc::channel();
     let loop_thread = std::thread::Builder::new()
         .name("control-loop".into())
         .stack_size(16 << 20)
         .spawn(move || -> Result<LoopResult, AppError> {
+            let mut _rt_guard = None;
             if realtime {
-                let preflight = rt::apply(&rt_settings)?;
-                for c in &preflight.checks {
-                    if c.ok {
-                        tracing::info!(setting = c.setting, got = %c.got, "preflight ok");
-                    } else {
-                        tracing::warn!(setting = c.setting, wanted = %c.wanted, got = %c.got, "PREFLIGHT FAILED: running degraded");
+                match rt::apply(&rt_settings) {
+                    Ok((preflight, guard)) => {
+                        _rt_guard = Some(guard);
+                        let _ = preflight_tx.send(Ok(preflight));
+                    }
+                    Err(e) => {
+                        let _ = preflight_tx.send(Err(e));
+                        return Err(AppError::Startup("real-time set-up failed".into()));
                     }
                 }
-                let s = &preflight.system;
-                tracing::info!(preemption = %s.preemption, rt_runtime_us = ?s.rt_runtime_us, isolated_cpus = %s.isolated_cpus, "kernel");
-                if !s.preemption.starts_with("PREEMPT_RT") {
-                    tracing::warn!("kernel is not PREEMPT_RT: expect occasional missed deadlines");
-                }
             }
+            drop(preflight_tx);
             let mut timing = TimingStats::default();
             ctl.start()?;
             let ending = runtime::run(&mut ctl, cycles, pacing, sink.as_mut(), &stop, &mut timing);
-            if let Err(e) = ctl.stop() {
-                tracing::warn!("disabling command failed: {e}");
-            }
-            Ok(LoopResult { ctl, sink, timing, ending })
+            let stop_error = ctl.stop().err();
+            Ok(LoopResult { ctl, sink, timing, ending, stop_error })
         })
         .map_err(|e| AppError::Startup(format!("cannot start the control thread: {e}")))?;
+    if let Ok(preflight) = preflight_rx.recv() {
+        let preflight = match preflight {
+            Ok(p) => p,
+            Err(e) => {
+                let _ = loop_thread.join();
+                return Err(e.into());
+            }
+        };
+        log_preflight(&preflight);
+    }
     let result = loop_thread
         .join()
         .map_err(|_| AppError::Startup("control thread panicked".into()))?;
@@ -229,7 +269,11 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
             sink,
             timing,
             ending,
+            stop_error,
         }) => {
+            if let Some(e) = stop_error {
+                tracing::warn!("disabling command failed: {e}");
+            }
             let mut summary = Summary::new(&preset, backend_name, ctl.stats());
             if realtime {
                 let t = timing.summary();

@@ -22,6 +22,9 @@ pub struct RtSettings {
     pub timer_slack_ns: Option<u64>,
     /// Bytes of stack to touch before the loop, so that it never page-faults.
     pub prefault_stack_bytes: usize,
+    /// Hold `/dev/cpu_dma_latency` at this many µs for the run (0: keep CPUs out of deep
+    /// idle states, whose exit latency is otherwise added to every wake-up).
+    pub cpu_dma_latency_us: Option<i32>,
     /// Continue (with loud warnings) when a setting fails.
     pub allow_degraded: bool,
 }
@@ -34,6 +37,7 @@ impl RtSettings {
         lock_memory: false,
         timer_slack_ns: None,
         prefault_stack_bytes: 0,
+        cpu_dma_latency_us: None,
         allow_degraded: true,
     };
 }
@@ -67,6 +71,13 @@ pub struct Preflight {
     pub system: SystemInfo,
 }
 
+/// Settings that last only while a file stays open (the PM QoS request of
+/// `/dev/cpu_dma_latency`). Keep it alive for the run.
+#[derive(Debug, Default)]
+pub struct RtGuard {
+    _dma_latency: Option<std::fs::File>,
+}
+
 impl Preflight {
     pub fn failures(&self) -> impl Iterator<Item = &Check> {
         self.checks.iter().filter(|c| !c.ok)
@@ -88,8 +99,28 @@ fn errno() -> String {
 }
 
 /// Applies the settings to the calling thread and checks each one.
-pub fn apply(s: &RtSettings) -> Result<Preflight, RtError> {
+pub fn apply(s: &RtSettings) -> Result<(Preflight, RtGuard), RtError> {
     let mut checks = Vec::new();
+    let mut guard = RtGuard::default();
+
+    if let Some(us) = s.cpu_dma_latency_us {
+        use std::io::{Read, Write};
+        let opened = std::fs::OpenOptions::new().read(true).write(true).open("/dev/cpu_dma_latency");
+        let (ok, got) = match opened {
+            Ok(mut f) => match f.write_all(&us.to_ne_bytes()) {
+                Ok(()) => {
+                    let mut now = [0u8; 4];
+                    let read = std::fs::File::open("/dev/cpu_dma_latency").and_then(|mut r| r.read_exact(&mut now));
+                    let now = i32::from_ne_bytes(now);
+                    guard._dma_latency = Some(f);
+                    (read.is_ok() && now <= us, format!("{now} µs"))
+                }
+                Err(e) => (false, e.to_string()),
+            },
+            Err(e) => (false, e.to_string()),
+        };
+        checks.push(Check { setting: "cpu_dma_latency", wanted: format!("{us} µs"), got, ok });
+    }
 
     if s.lock_memory {
         // SAFETY: mlockall takes flags only.
@@ -208,7 +239,7 @@ pub fn apply(s: &RtSettings) -> Result<Preflight, RtError> {
             });
         }
     }
-    Ok(preflight)
+    Ok((preflight, guard))
 }
 
 #[inline(never)]
