@@ -21,10 +21,11 @@ use hal::{CommandMode, EncoderSpec, MAX_AXES};
 
 /// The presets shipped with the service, embedded so that the binaries run without any
 /// file. The first is the default.
-pub const EMBEDDED: [(&str, &str); 2] = [
+pub const EMBEDDED: [(&str, &str); 3] = [
     ("pendulum", include_str!("../presets/pendulum.toml")),
     ("jtm10", include_str!("../presets/jtm10.toml")),
 ];
+    ("faraman-at2", include_str!("../presets/faraman-at2.toml")),
 
 /// A start-up error. Each says where (file, key), what (value) and what is allowed.
 #[derive(Debug, thiserror::Error)]
@@ -183,6 +184,10 @@ impl FrictionParams {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+// The arm's variant is large, and the others small: boxing it would cost the runtime
+// parameters their `Copy` and put them on the heap, and a few hundred bytes copied at
+// start-up cost nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum PlantModel {
     /// The 1-DOF arm of section 3.2: a point mass on a massless rod, gravity.
     Pendulum {
@@ -198,6 +203,44 @@ pub enum PlantModel {
         back_emf_v_s_per_m: f64,
     },
 }
+    /// The spatial RRR arm standing in for the Faraman-AT2 (section 4.2): waist,
+    /// shoulder and elbow of a PUMA-like arm, each joint driven by a motor through a
+    /// gear, the command being the motor torque.
+    RrrArm {
+        /// Motor revolutions per joint revolution, per joint.
+        gear_ratio: [f64; ARM_JOINTS],
+        /// Magnitude of gravity, m/s², acting along −z of the base frame.
+        gravity_m_s2: f64,
+        /// Link i is moved by joint i; its frame is the standard DH frame i.
+        link: [ArmLink; ARM_JOINTS],
+        /// Rotor inertia of each motor (plus whatever turns at motor speed), kg·m².
+        motor_inertia_kg_m2: [f64; ARM_JOINTS],
+        /// The motors' continuous torque rating, N·m (the drive's peak limit is the
+        /// axis' `command_limit`).
+        motor_continuous_torque_n_m: [f64; ARM_JOINTS],
+    },
+}
+
+/// Number of joints of [`PlantModel::RrrArm`].
+pub const ARM_JOINTS: usize = 3;
+
+/// One link of the RRR arm: its standard Denavit-Hartenberg parameters and its rigid
+/// body, all in the link's own DH frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmLink {
+    /// DH a: distance along x_i from z_(i−1) to z_i, m.
+    pub dh_a_m: f64,
+    /// DH α: angle about x_i from z_(i−1) to z_i, rad.
+    pub dh_alpha_rad: f64,
+    /// DH d: distance along z_(i−1) from x_(i−1) to x_i, m.
+    pub dh_d_m: f64,
+    /// DH θ = joint angle + this offset, rad.
+    pub dh_theta_offset_rad: f64,
+    pub mass_kg: f64,
+    /// Centre of mass in frame i, m.
+    pub com_m: [f64; 3],
+    /// Inertia tensor about the centre of mass, axes of frame i, kg·m² (symmetric).
+    pub inertia_kg_m2: [[f64; 3]; 3],
 
 impl PlantModel {
     /// The true inertia seen by the command, in command unit per joint acceleration,
@@ -214,6 +257,8 @@ impl PlantModel {
                 ..
             } => Some(mass_kg * resistance_ohm / force_constant_n_per_a),
         }
+            // Configuration dependent: plant-sim computes M_ii(θ) along a trajectory.
+            Self::RrrArm { .. } => None,
     }
 }
 

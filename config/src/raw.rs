@@ -119,9 +119,44 @@ pub struct RawPlant {
     pub jtm10: Option<RawJtm10>,
     pub friction: Vec<RawFriction>,
 }
+    pub rrr_arm: Option<RawRrrArm>,
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
+/// The 3-DOF spatial arm (model "rrr-arm"): three geared revolute joints.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRrrArm {
+    /// Motor revolutions per joint revolution, per joint; must equal the axis'
+    /// `gear_ratio` (the encoder sits on the motor shaft).
+    pub gear_ratio: [f64; 3],
+    /// Magnitude of gravity, along −z of the base frame, m/s².
+    pub gravity_m_s2: f64,
+    /// Rotor inertia per motor, kg·m² (reflected to the joint as gear²·J_m).
+    pub motor_inertia_kg_m2: [f64; 3],
+    /// Continuous torque rating per motor, N·m.
+    pub motor_continuous_torque_n_m: [f64; 3],
+    /// Exactly three links, base to tip.
+    pub link: Vec<RawArmLink>,
+}
+
+/// One link: standard DH parameters of its frame and its rigid body in that frame.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawArmLink {
+    pub dh_a_m: f64,
+    pub dh_alpha_rad: f64,
+    pub dh_d_m: f64,
+    /// DH θ = joint angle + offset.
+    #[serde(default)]
+    pub dh_theta_offset_rad: f64,
+    pub mass_kg: f64,
+    /// Centre of mass in the link frame.
+    pub com_m: [f64; 3],
+    /// Inertia tensor about the centre of mass in the link frame's axes (rows).
+    pub inertia_kg_m2: [[f64; 3]; 3],
+}
+
 pub struct RawPendulum {
     pub mass_kg: f64,
     pub length_m: f64,

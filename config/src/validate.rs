@@ -227,11 +227,12 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
                     .non_negative("plant.jtm10.back_emf_v_s_per_m", j.back_emf_v_s_per_m)?,
             }
         }
+        "rrr-arm" => rrr_arm(&c, raw, mode, &axis[..axes])?,
         other => {
             return Err(c.fail(
                 "plant.model",
                 format!("{other:?}"),
-                "one of \"pendulum\", \"jtm10\"",
+                "one of \"pendulum\", \"jtm10\", \"rrr-arm\"",
             ));
         }
     };
@@ -376,7 +377,7 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
         let key = |k: &str| format!("controller.joint[{i}].{k}");
         let mbar = match inertia {
             Some(m) => c.range(&key("mbar"), g.mbar, 0.0, false, 2.0 * m).map_err(|_| {
-                c.fail(&key("mbar"), g.mbar, &format!("must satisfy the TDC stability bound 0 < mbar < 2·M = {} (M = {m} for this plant)", 2.0 * m))
+                c.fail(&key("mbar"), g.mbar, &format!("must satisfy the TDC stability bound 0 < mbar < 2·M = {} (M = {} for this plant)", round6(2.0 * m), round6(m)))
             })?,
             None => c.positive(&key("mbar"), g.mbar)?,
         };
@@ -525,4 +526,179 @@ fn per_axis(
         out[i] = c.range(&format!("{key}[{i}]"), *x, -1e3, true, 1e3)?;
     }
     Ok(out)
+}
+
+/// Model "rrr-arm": the 3-DOF spatial arm standing in for the Faraman-AT2.
+fn rrr_arm(
+    c: &Check<'_>,
+    raw: &RawPreset,
+    mode: CommandMode,
+    axis: &[AxisParams],
+) -> Result<PlantModel, ConfigError> {
+    use crate::{ARM_JOINTS, ArmLink};
+    let Some(arm) = &raw.plant.rrr_arm else {
+        return Err(c.fail(
+            "plant.rrr_arm",
+            "missing",
+            "a [plant.rrr_arm] table is required for model \"rrr-arm\"",
+        ));
+    };
+    expect_axes(c, "plant.model", "rrr-arm", axis.len(), ARM_JOINTS)?;
+    expect_mode(c, "rrr-arm", mode, CommandMode::Torque)?;
+    let mut gear_ratio = [0.0; ARM_JOINTS];
+    let mut motor_inertia_kg_m2 = [0.0; ARM_JOINTS];
+    let mut motor_continuous_torque_n_m = [0.0; ARM_JOINTS];
+    for i in 0..ARM_JOINTS {
+        if axis[i].kind != AxisKind::Rotary {
+            return Err(c.fail(
+                &format!("drive.axis[{i}].encoder"),
+                "\"linear\"",
+                "the arm's joints are revolute: \"rotary\"",
+            ));
+        }
+        let key = format!("plant.rrr_arm.gear_ratio[{i}]");
+        let g = c.range(&key, arm.gear_ratio[i], 1.0, true, 10_000.0)?;
+        let axis_gear = raw.drive.axis[i].gear_ratio.unwrap_or(f64::NAN);
+        if (g - axis_gear).abs() > 1e-12 * g || axis_gear.is_nan() {
+            return Err(c.fail(
+                &key,
+                g,
+                &format!(
+                    "must equal drive.axis[{i}].gear_ratio = {axis_gear}: the encoder sits on \
+                     the motor shaft"
+                ),
+            ));
+        }
+        gear_ratio[i] = g;
+        motor_inertia_kg_m2[i] = c.range(
+            &format!("plant.rrr_arm.motor_inertia_kg_m2[{i}]"),
+            arm.motor_inertia_kg_m2[i],
+            0.0,
+            false,
+            1.0,
+        )?;
+        let key = format!("plant.rrr_arm.motor_continuous_torque_n_m[{i}]");
+        let cont = c.positive(&key, arm.motor_continuous_torque_n_m[i])?;
+        if axis[i].command_limit < cont {
+            return Err(c.fail(
+                &format!("drive.axis[{i}].command_limit"),
+                axis[i].command_limit,
+                &format!(
+                    "the drive's peak limit must be at least the motor's continuous rating \
+                     ({key} = {cont})"
+                ),
+            ));
+        }
+        motor_continuous_torque_n_m[i] = cont;
+    }
+    let gravity_m_s2 = c.range(
+        "plant.rrr_arm.gravity_m_s2",
+        arm.gravity_m_s2,
+        0.0,
+        true,
+        100.0,
+    )?;
+    if arm.link.len() != ARM_JOINTS {
+        return Err(c.fail(
+            "plant.rrr_arm.link",
+            format!("{} tables", arm.link.len()),
+            &format!("exactly {ARM_JOINTS} [[plant.rrr_arm.link]] tables, base to tip"),
+        ));
+    }
+    let mut link = [ArmLink {
+        dh_a_m: 0.0,
+        dh_alpha_rad: 0.0,
+        dh_d_m: 0.0,
+        dh_theta_offset_rad: 0.0,
+        mass_kg: 0.0,
+        com_m: [0.0; 3],
+        inertia_kg_m2: [[0.0; 3]; 3],
+    }; ARM_JOINTS];
+    for (i, l) in arm.link.iter().enumerate() {
+        let key = |k: &str| format!("plant.rrr_arm.link[{i}].{k}");
+        let tau = std::f64::consts::TAU;
+        let mut com_m = [0.0; 3];
+        for (k, x) in l.com_m.iter().enumerate() {
+            com_m[k] = c.range(&format!("{}[{k}]", key("com_m")), *x, -10.0, true, 10.0)?;
+        }
+        let inertia_kg_m2 = l.inertia_kg_m2;
+        for (r, row) in inertia_kg_m2.iter().enumerate() {
+            for (k, v) in row.iter().enumerate() {
+                let key = format!("{}[{r}][{k}]", key("inertia_kg_m2"));
+                c.range(&key, *v, -1e3, true, 1e3)?;
+            }
+        }
+        if !is_physical_inertia(&inertia_kg_m2) {
+            return Err(c.fail(
+                &key("inertia_kg_m2"),
+                format!("{inertia_kg_m2:?}"),
+                "must be a rigid body's inertia tensor about its centre of mass: symmetric, \
+                 positive semi-definite, principal moments obeying the triangle inequality \
+                 (I1 ≤ I2 + I3)",
+            ));
+        }
+        link[i] = ArmLink {
+            dh_a_m: c.range(&key("dh_a_m"), l.dh_a_m, -10.0, true, 10.0)?,
+            dh_alpha_rad: c.range(&key("dh_alpha_rad"), l.dh_alpha_rad, -tau, true, tau)?,
+            dh_d_m: c.range(&key("dh_d_m"), l.dh_d_m, -10.0, true, 10.0)?,
+            dh_theta_offset_rad: c.range(
+                &key("dh_theta_offset_rad"),
+                l.dh_theta_offset_rad,
+                -tau,
+                true,
+                tau,
+            )?,
+            mass_kg: c.range(&key("mass_kg"), l.mass_kg, 0.0, true, 1e3)?,
+            com_m,
+            inertia_kg_m2,
+        };
+    }
+    Ok(PlantModel::RrrArm {
+        gear_ratio,
+        gravity_m_s2,
+        link,
+        motor_inertia_kg_m2,
+        motor_continuous_torque_n_m,
+    })
+}
+
+/// Whether `i` can be the inertia tensor of a rigid body about its centre of mass: it
+/// and its second moment of mass `tr(I)/2·1 − I` are symmetric positive semi-definite
+/// (the latter is the triangle inequality of the principal moments).
+fn is_physical_inertia(i: &[[f64; 3]; 3]) -> bool {
+    let scale = i[0][0].abs() + i[1][1].abs() + i[2][2].abs();
+    let asymmetric = [(0, 1), (0, 2), (1, 2)]
+        .iter()
+        .any(|&(r, k)| (i[r][k] - i[k][r]).abs() > 1e-9 * scale);
+    if asymmetric {
+        return false;
+    }
+    let half_trace = 0.5 * (i[0][0] + i[1][1] + i[2][2]);
+    let mut second = [[0.0; 3]; 3];
+    for r in 0..3 {
+        for k in 0..3 {
+            second[r][k] = if r == k { half_trace } else { 0.0 } - i[r][k];
+        }
+    }
+    is_psd3(i, scale) && is_psd3(&second, scale)
+}
+
+/// Positive semi-definiteness of a symmetric 3×3 matrix by all its principal minors,
+/// each allowed to fall short of zero by a rounding tolerance relative to `scale`.
+fn is_psd3(m: &[[f64; 3]; 3], scale: f64) -> bool {
+    let eps = 1e-9;
+    let minor2 = |a: usize, b: usize| m[a][a] * m[b][b] - m[a][b] * m[b][a];
+    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+    (0..3).all(|k| m[k][k] >= -eps * scale)
+        && [(0, 1), (0, 2), (1, 2)]
+            .iter()
+            .all(|&(a, b)| minor2(a, b) >= -eps * scale * scale)
+        && det >= -eps * scale * scale * scale
+}
+
+/// A number as people write it: six decimals at most, no binary noise.
+fn round6(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
 }

@@ -6,27 +6,32 @@
 //! would. The controller cannot tell it from hardware.
 //!
 //! - [`one_dof`]: the 1-DOF arm of section 3.2 and the JTM10 linear motor, eq. (25);
+//! - [`arm`]: the spatial RRR arm standing in for the Faraman-AT2 of section 4.2;
 //! - [`friction`]: Coulomb, stiction, Stribeck and viscous friction, integrated
 //!   implicitly so that a stuck joint really sticks.
 //!
 //! Integration uses a fixed inner step (`plant.substep_s`) well below the control
 //! period; the same seed gives a bit-identical trajectory.
 
+pub mod arm;
 pub mod friction;
 pub mod one_dof;
 
-use config::{FrictionParams, Preset};
+use config::{ARM_JOINTS, FrictionParams, PlantModel, Preset};
 use hal::{CommandMode, DriveDevice, EncoderSpec, MAX_AXES};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
+use arm::Arm;
 use one_dof::OneDof;
 
 /// Which dynamics a [`SimPlant`] integrates.
 #[derive(Debug, Clone)]
 enum Dynamics {
     OneDof(OneDof),
+    /// Boxed (once, at start-up): the arm's state is ten times a single axis'.
+    Arm(Box<Arm>),
 }
 
 /// A simulated drive with its plant behind it.
@@ -52,9 +57,21 @@ impl SimPlant {
     pub fn from_preset(preset: &Preset) -> Result<Self, UnsupportedModel> {
         let p = &preset.plant;
         let axes = preset.axes();
-        let dynamics = Dynamics::OneDof(
-            OneDof::new(&p.model, p.friction[0], p.initial_position[0]).ok_or(UnsupportedModel)?,
-        );
+        let dynamics = match p.model {
+            PlantModel::RrrArm { .. } => {
+                let mut friction = [FrictionParams::NONE; ARM_JOINTS];
+                let mut position = [0.0; ARM_JOINTS];
+                friction.copy_from_slice(&p.friction[..ARM_JOINTS]);
+                position.copy_from_slice(&p.initial_position[..ARM_JOINTS]);
+                Dynamics::Arm(Box::new(
+                    Arm::new(&p.model, friction, position).ok_or(UnsupportedModel)?,
+                ))
+            }
+            _ => Dynamics::OneDof(
+                OneDof::new(&p.model, p.friction[0], p.initial_position[0])
+                    .ok_or(UnsupportedModel)?,
+            ),
+        };
         let mut encoder = [EncoderSpec::linear(1.0); MAX_AXES];
         let mut limit = [0.0; MAX_AXES];
         for i in 0..axes {
@@ -78,6 +95,7 @@ impl SimPlant {
     pub fn position(&self, out: &mut [f64]) {
         match &self.dynamics {
             Dynamics::OneDof(d) => out[0] = d.position,
+            Dynamics::Arm(a) => out[..ARM_JOINTS].copy_from_slice(a.position.as_slice()),
         }
     }
 
@@ -85,6 +103,7 @@ impl SimPlant {
     pub fn velocity(&self, out: &mut [f64]) {
         match &self.dynamics {
             Dynamics::OneDof(d) => out[0] = d.velocity,
+            Dynamics::Arm(a) => out[..ARM_JOINTS].copy_from_slice(a.velocity.as_slice()),
         }
     }
 
@@ -98,6 +117,11 @@ impl SimPlant {
         match &mut self.dynamics {
             Dynamics::OneDof(d) if axis == 0 => *d.friction_mut() = friction,
             Dynamics::OneDof(_) => {}
+            Dynamics::Arm(a) => {
+                if let Some(f) = a.friction_mut(axis) {
+                    *f = friction;
+                }
+            }
         }
     }
 }
@@ -126,6 +150,13 @@ impl DriveDevice for SimPlant {
             Dynamics::OneDof(d) => {
                 for _ in 0..steps {
                     d.step(u[0], h);
+                }
+            }
+            Dynamics::Arm(a) => {
+                let mut torque = [0.0; ARM_JOINTS];
+                torque.copy_from_slice(&u[..ARM_JOINTS]);
+                for _ in 0..steps {
+                    a.step(&torque, h);
                 }
             }
         }

@@ -1,0 +1,840 @@
+//! The spatial RRR arm standing in for the Faraman-AT2 of section 4.2.
+//!
+//! Three revolute joints (waist, shoulder, elbow) of a PUMA-like arm, each driven by a
+//! motor through a gear of ratio `g`. Link geometry follows the standard
+//! Denavit-Hartenberg convention: frame i is fixed to link i, which joint i turns about
+//! z_(i−1), and `A_i = Rot_z(θ_i) · Trans_z(d_i) · Trans_x(a_i) · Rot_x(α_i)`. Each link
+//! carries a mass, a centre of mass and an inertia tensor about it, in frame i. Gravity
+//! acts along −z of the base frame.
+//!
+//! The equation of motion, at the joints, is
+//!
+//! ```text
+//!   (M(θ) + G_r) θ̈ + C(θ, θ̇) θ̇ + G(θ) = g ⊙ τ_m − F(θ̇),   G_r = diag(g_i² · J_m,i)
+//! ```
+//!
+//! with τ_m the motor torques (the drive's command, N·m), `G_r` the rotor inertias
+//! reflected through the gears (their gyroscopic coupling with the moving links is
+//! neglected, as in the usual geared-arm model) and F the joint-side friction. Everything
+//! is exact rigid-body mechanics, evaluated in the base frame on fixed-size `nalgebra`
+//! types, without heap allocation:
+//! - [`ArmModel::inverse_dynamics`]: recursive Newton-Euler (RNEA);
+//! - [`ArmModel::mass_matrix`]: `M = Σ_k m_k J_v,kᵀ J_v,k + J_ω,kᵀ I_k J_ω,k` from the
+//!   link Jacobians (the kinetic energy's definition; the tests check it against RNEA
+//!   with unit accelerations);
+//! - [`ArmModel::bias`]: `C θ̇ + G` by one RNEA pass with θ̈ = 0;
+//! - [`ArmModel::coriolis_matrix`]: the factorization of C for which Ṁ − 2C is skew;
+//! - [`ArmModel::forward_dynamics`]: `θ̈` from the 3×3 system by its Cholesky factor
+//!   ([`spd_inverse`]).
+//!
+//! [`Arm::step`] integrates by semi-implicit Euler with the friction implicit and
+//! set-valued: viscous friction enters the 3×3 system matrix, and Coulomb friction and
+//! stiction are solved as a box-constrained problem on the Delassus matrix
+//! `W = (M + G_r + h·B)⁻¹` by projected Gauss-Seidel, each joint's projection being
+//! [`friction::project`], so that a joint whose friction can hold it stays exactly
+//! still (at the breakaway level while stuck, see [`friction::level`]) while the others
+//! move.
+
+use config::{ARM_JOINTS, FrictionParams, PlantModel};
+use nalgebra::{Matrix3, Vector3};
+
+use crate::friction;
+
+type V3 = Vector3<f64>;
+type M3 = Matrix3<f64>;
+
+/// Most sweeps of projected Gauss-Seidel per step. The Delassus matrix of a geared arm
+/// is strongly diagonally dominant (the reflected rotor inertia sits on the diagonal),
+/// so a few sweeps converge to rounding; the loop stops as soon as they have.
+const MAX_SWEEPS: usize = 12;
+
+/// Projected Gauss-Seidel stops when no impulse changed by more than this fraction of
+/// the largest friction impulse the step allows: the velocity error left is then below
+/// 1e-10 of what friction can change in one step, far below anything the encoders see.
+const SWEEP_TOLERANCE: f64 = 1e-10;
+
+/// The arm's constant parameters, as the dynamics use them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmModel {
+    dh_a: [f64; ARM_JOINTS],
+    dh_d: [f64; ARM_JOINTS],
+    cos_alpha: [f64; ARM_JOINTS],
+    sin_alpha: [f64; ARM_JOINTS],
+    offset: [f64; ARM_JOINTS],
+    mass: [f64; ARM_JOINTS],
+    com: [V3; ARM_JOINTS],
+    inertia: [M3; ARM_JOINTS],
+    /// Gravity's acceleration vector in the base frame, m/s².
+    gravity: V3,
+    /// Gear ratio per joint.
+    gear: V3,
+    /// g² · J_m per joint, kg·m² at the joint.
+    rotor: V3,
+}
+
+/// Where the links are at one configuration, in the base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kinematics {
+    /// `axis[i]`: unit axis z_(i−1) of joint i, fixed in link i−1 (the base for i = 0).
+    pub axis: [V3; ARM_JOINTS],
+    /// `origin[i]`: origin of frame i−1, a point on `axis[i]`; `origin[3]` is the
+    /// origin of frame 3 (the wrist centre for PUMA geometry).
+    pub origin: [V3; ARM_JOINTS + 1],
+    /// Centre of mass of link i.
+    pub com: [V3; ARM_JOINTS],
+    /// Inertia tensor of link i about its centre of mass, in base axes.
+    pub inertia: [M3; ARM_JOINTS],
+}
+
+impl ArmModel {
+    /// The model of a validated `PlantModel::RrrArm`; `None` for any other model.
+    pub fn new(model: &PlantModel) -> Option<Self> {
+        let PlantModel::RrrArm {
+            gear_ratio,
+            gravity_m_s2,
+            link,
+            motor_inertia_kg_m2,
+            ..
+        } = *model
+        else {
+            return None;
+        };
+        let mut m = Self {
+            dh_a: [0.0; ARM_JOINTS],
+            dh_d: [0.0; ARM_JOINTS],
+            cos_alpha: [1.0; ARM_JOINTS],
+            sin_alpha: [0.0; ARM_JOINTS],
+            offset: [0.0; ARM_JOINTS],
+            mass: [0.0; ARM_JOINTS],
+            com: [V3::zeros(); ARM_JOINTS],
+            inertia: [M3::zeros(); ARM_JOINTS],
+            gravity: V3::new(0.0, 0.0, -gravity_m_s2),
+            gear: V3::from(gear_ratio),
+            rotor: V3::zeros(),
+        };
+        for (i, l) in link.iter().enumerate() {
+            m.dh_a[i] = l.dh_a_m;
+            m.dh_d[i] = l.dh_d_m;
+            (m.sin_alpha[i], m.cos_alpha[i]) = l.dh_alpha_rad.sin_cos();
+            m.offset[i] = l.dh_theta_offset_rad;
+            m.mass[i] = l.mass_kg;
+            m.com[i] = V3::from(l.com_m);
+            let t = &l.inertia_kg_m2;
+            // Symmetrized: validation allowed rounding-level asymmetry.
+            m.inertia[i] = M3::from_fn(|r, c| 0.5 * (t[r][c] + t[c][r]));
+            m.rotor[i] = gear_ratio[i] * gear_ratio[i] * motor_inertia_kg_m2[i];
+        }
+        Some(m)
+    }
+
+    /// Gear ratio per joint.
+    pub fn gear(&self) -> V3 {
+        self.gear
+    }
+
+    /// Reflected rotor inertia g²·J_m per joint, kg·m² at the joint.
+    pub fn rotor_inertia(&self) -> V3 {
+        self.rotor
+    }
+
+    /// Forward kinematics of every link frame at joint angles `q`.
+    pub fn kinematics(&self, q: &V3) -> Kinematics {
+        let mut rot = M3::identity();
+        let mut pos = V3::zeros();
+        let mut k = Kinematics {
+            axis: [V3::zeros(); ARM_JOINTS],
+            origin: [V3::zeros(); ARM_JOINTS + 1],
+            com: [V3::zeros(); ARM_JOINTS],
+            inertia: [M3::zeros(); ARM_JOINTS],
+        };
+        for i in 0..ARM_JOINTS {
+            k.axis[i] = rot.column(2).into_owned();
+            k.origin[i] = pos;
+            let (st, ct) = (q[i] + self.offset[i]).sin_cos();
+            let (sa, ca) = (self.sin_alpha[i], self.cos_alpha[i]);
+            // Rot_z(θ)·Rot_x(α) and the origin of frame i in frame i−1.
+            #[rustfmt::skip]
+            let local = M3::new(
+                ct, -st * ca,  st * sa,
+                st,  ct * ca, -ct * sa,
+                0.0,      sa,       ca,
+            );
+            let p = V3::new(self.dh_a[i] * ct, self.dh_a[i] * st, self.dh_d[i]);
+            pos += rot * p;
+            rot *= local;
+            k.com[i] = pos + rot * self.com[i];
+            k.inertia[i] = rot * self.inertia[i] * rot.transpose();
+        }
+        k.origin[ARM_JOINTS] = pos;
+        k
+    }
+
+    /// Joint torques (at the joint, N·m) that produce accelerations `qdd` at `(q, qd)`
+    /// by recursive Newton-Euler, the rotor inertias included; gravity if `gravity`.
+    pub fn inverse_dynamics(&self, kin: &Kinematics, qd: &V3, qdd: &V3, gravity: bool) -> V3 {
+        self.rnea(kin, qd, qdd, gravity) + self.rotor.component_mul(qdd)
+    }
+
+    /// RNEA of the links alone (no rotors), in the base frame.
+    fn rnea(&self, kin: &Kinematics, qd: &V3, qdd: &V3, gravity: bool) -> V3 {
+        let mut w = V3::zeros();
+        let mut wd = V3::zeros();
+        // Acceleration of origin[i] as a point of link i; the base "accelerates up" at
+        // g so that gravity acts on every link.
+        let mut a_o = if gravity { -self.gravity } else { V3::zeros() };
+        let mut force = [V3::zeros(); ARM_JOINTS];
+        let mut moment = [V3::zeros(); ARM_JOINTS];
+        for i in 0..ARM_JOINTS {
+            let z = kin.axis[i];
+            let spin = z * qd[i];
+            wd += z * qdd[i] + w.cross(&spin);
+            w += spin;
+            let rc = kin.com[i] - kin.origin[i];
+            let r = kin.origin[i + 1] - kin.origin[i];
+            let a_c = a_o + wd.cross(&rc) + w.cross(&w.cross(&rc));
+            a_o += wd.cross(&r) + w.cross(&w.cross(&r));
+            let inertia = &kin.inertia[i];
+            force[i] = self.mass[i] * a_c;
+            moment[i] = inertia * wd + w.cross(&(inertia * w));
+        }
+        let mut tau = V3::zeros();
+        let mut f = V3::zeros();
+        let mut n = V3::zeros();
+        for i in (0..ARM_JOINTS).rev() {
+            // n: the moment link i−1 exerts on link i, about origin[i].
+            let rc = kin.com[i] - kin.origin[i];
+            let r = kin.origin[i + 1] - kin.origin[i];
+            n = moment[i] + rc.cross(&force[i]) + n + r.cross(&f);
+            f += force[i];
+            tau[i] = kin.axis[i].dot(&n);
+        }
+        tau
+    }
+
+    /// `C(θ, θ̇)·θ̇ + G(θ)`, the joint torque needed at zero acceleration.
+    pub fn bias(&self, kin: &Kinematics, qd: &V3) -> V3 {
+        self.rnea(kin, qd, &V3::zeros(), true)
+    }
+
+    /// Gravity torques G(θ) = ∂V/∂θ.
+    pub fn gravity_torque(&self, kin: &Kinematics) -> V3 {
+        self.rnea(kin, &V3::zeros(), &V3::zeros(), true)
+    }
+
+    /// Linear (`jv`) and angular (`jw`) Jacobians of link k's centre of mass.
+    fn link_jacobians(&self, kin: &Kinematics, k: usize) -> (M3, M3) {
+        let mut jv = M3::zeros();
+        let mut jw = M3::zeros();
+        for j in 0..=k {
+            let z = kin.axis[j];
+            jv.set_column(j, &z.cross(&(kin.com[k] - kin.origin[j])));
+            jw.set_column(j, &z);
+        }
+        (jv, jw)
+    }
+
+    /// The joint-space inertia matrix M(θ) + G_r (rotors included), kg·m²:
+    /// `M_ij = Σ_(k ≥ i,j) m_k·J_v,k,i·J_v,k,j + z_i·I_k·z_j`, the columns of link k's
+    /// Jacobians being `J_v,k,j = z_j × (c_k − o_j)` and `J_ω,k,j = z_j` for j ≤ k.
+    pub fn mass_matrix(&self, kin: &Kinematics) -> M3 {
+        let mut m = M3::from_diagonal(&self.rotor);
+        for k in 0..ARM_JOINTS {
+            let mut jv = [V3::zeros(); ARM_JOINTS];
+            let mut iz = [V3::zeros(); ARM_JOINTS];
+            for j in 0..=k {
+                jv[j] = kin.axis[j].cross(&(kin.com[k] - kin.origin[j]));
+                iz[j] = kin.inertia[k] * kin.axis[j];
+            }
+            for j in 0..=k {
+                for i in 0..=j {
+                    m[(i, j)] += self.mass[k] * jv[i].dot(&jv[j]) + kin.axis[i].dot(&iz[j]);
+                }
+            }
+        }
+        for j in 0..ARM_JOINTS {
+            for i in 0..j {
+                m[(j, i)] = m[(i, j)];
+            }
+        }
+        m
+    }
+
+    /// The Coriolis/centrifugal matrix C(θ, θ̇) of the factorization
+    /// `C = Σ_k m_k J_v,kᵀ J̇_v,k + J_ω,kᵀ I_k J̇_ω,k + J_ω,kᵀ [ω_k]× I_k J_ω,k`, for
+    /// which C·θ̇ is the RNEA's velocity term and Ṁ − 2C is skew-symmetric.
+    pub fn coriolis_matrix(&self, kin: &Kinematics, qd: &V3) -> M3 {
+        // Angular velocity of each link and velocity of each frame origin.
+        let mut w = [V3::zeros(); ARM_JOINTS];
+        let mut v_o = [V3::zeros(); ARM_JOINTS + 1];
+        let mut v_c = [V3::zeros(); ARM_JOINTS];
+        let mut w_prev = V3::zeros();
+        for i in 0..ARM_JOINTS {
+            w[i] = w_prev + kin.axis[i] * qd[i];
+            v_c[i] = v_o[i] + w[i].cross(&(kin.com[i] - kin.origin[i]));
+            v_o[i + 1] = v_o[i] + w[i].cross(&(kin.origin[i + 1] - kin.origin[i]));
+            w_prev = w[i];
+        }
+        // Rate of each joint axis: axis[j] is fixed in link j−1.
+        let mut z_dot = [V3::zeros(); ARM_JOINTS];
+        for j in 1..ARM_JOINTS {
+            z_dot[j] = w[j - 1].cross(&kin.axis[j]);
+        }
+        let mut c = M3::zeros();
+        for k in 0..ARM_JOINTS {
+            let (jv, jw) = self.link_jacobians(kin, k);
+            let mut jv_dot = M3::zeros();
+            let mut jw_dot = M3::zeros();
+            for j in 0..=k {
+                let z = kin.axis[j];
+                let col =
+                    z_dot[j].cross(&(kin.com[k] - kin.origin[j])) + z.cross(&(v_c[k] - v_o[j]));
+                jv_dot.set_column(j, &col);
+                jw_dot.set_column(j, &z_dot[j]);
+            }
+            let inertia = &kin.inertia[k];
+            c += self.mass[k] * jv.tr_mul(&jv_dot)
+                + jw.tr_mul(&(inertia * jw_dot))
+                + jw.tr_mul(&(w[k].cross_matrix() * inertia * jw));
+        }
+        c
+    }
+
+    /// Potential energy of the links in gravity, J (zero at the base's height).
+    pub fn potential_energy(&self, kin: &Kinematics) -> f64 {
+        (0..ARM_JOINTS)
+            .map(|k| -self.mass[k] * self.gravity.dot(&kin.com[k]))
+            .sum()
+    }
+
+    /// Kinetic energy of links and rotors, J.
+    pub fn kinetic_energy(&self, kin: &Kinematics, qd: &V3) -> f64 {
+        0.5 * qd.dot(&(self.mass_matrix(kin) * qd))
+    }
+
+    /// Joint accelerations under joint torques `tau` (N·m at the joints), without
+    /// friction: the solution of (M + G_r) θ̈ = τ − C θ̇ − G.
+    pub fn forward_dynamics(&self, q: &V3, qd: &V3, tau: &V3) -> V3 {
+        let kin = self.kinematics(q);
+        let rhs = tau - self.bias(&kin, qd);
+        match spd_inverse(&self.mass_matrix(&kin)) {
+            Some(w) => w * rhs,
+            // Unreachable for a validated model (rotor inertias are positive).
+            None => V3::zeros(),
+        }
+    }
+
+    /// The inertia the command sees on each joint at `q`: `M_ii(θ)/g + g·J_m`, motor
+    /// N·m per joint rad/s², the M of the TDC stability bound |1 − M̄_i/M_ii| < 1.
+    pub fn command_inertia(&self, q: &V3) -> V3 {
+        self.mass_matrix(&self.kinematics(q))
+            .diagonal()
+            .component_div(&self.gear)
+    }
+
+    /// Smallest and largest [`Self::command_inertia`] per joint over `configs`.
+    pub fn command_inertia_range<I>(&self, configs: I) -> [(f64, f64); ARM_JOINTS]
+    where
+        I: IntoIterator<Item = [f64; ARM_JOINTS]>,
+    {
+        let mut range = [(f64::INFINITY, f64::NEG_INFINITY); ARM_JOINTS];
+        for q in configs {
+            let m = self.command_inertia(&V3::from(q));
+            for (r, mi) in range.iter_mut().zip(m.iter()) {
+                *r = (r.0.min(*mi), r.1.max(*mi));
+            }
+        }
+        range
+    }
+}
+
+/// The inverse of a symmetric positive definite 3×3 matrix by its Cholesky factor
+/// `A = L·Lᵀ`: `A⁻¹ = L⁻ᵀ·L⁻¹`. `None` if `A` is not positive definite. Unrolled: this
+/// runs ten times per control period.
+pub fn spd_inverse(a: &M3) -> Option<M3> {
+    let l00 = a[(0, 0)].sqrt();
+    let l10 = a[(1, 0)] / l00;
+    let l20 = a[(2, 0)] / l00;
+    let d1 = a[(1, 1)] - l10 * l10;
+    let l11 = d1.sqrt();
+    let l21 = (a[(2, 1)] - l20 * l10) / l11;
+    let d2 = a[(2, 2)] - l20 * l20 - l21 * l21;
+    let l22 = d2.sqrt();
+    // NaN-safe: `!(x > 0)` also refuses NaN.
+    if !(a[(0, 0)] > 0.0 && d1 > 0.0 && d2 > 0.0) {
+        return None;
+    }
+    // L⁻¹, lower triangular.
+    let i00 = 1.0 / l00;
+    let i11 = 1.0 / l11;
+    let i22 = 1.0 / l22;
+    let i10 = -l10 * i00 * i11;
+    let i21 = -l21 * i11 * i22;
+    let i20 = -(l20 * i00 + l21 * i10) * i22;
+    #[rustfmt::skip]
+    let inv_l = M3::new(
+        i00, 0.0, 0.0,
+        i10, i11, 0.0,
+        i20, i21, i22,
+    );
+    Some(inv_l.tr_mul(&inv_l))
+}
+
+/// The arm in motion: model, friction and state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arm {
+    model: ArmModel,
+    friction: [FrictionParams; ARM_JOINTS],
+    /// Joint angles, rad.
+    pub position: V3,
+    /// Joint velocities, rad/s.
+    pub velocity: V3,
+    /// Friction impulses of the last step (warm start of the solver), N·m·s.
+    impulse: V3,
+}
+
+impl Arm {
+    /// The arm of a validated `PlantModel::RrrArm`, at rest at `position`.
+    pub fn new(
+        model: &PlantModel,
+        friction: [FrictionParams; ARM_JOINTS],
+        position: [f64; ARM_JOINTS],
+    ) -> Option<Self> {
+        Some(Self {
+            model: ArmModel::new(model)?,
+            friction,
+            position: V3::from(position),
+            velocity: V3::zeros(),
+            impulse: V3::zeros(),
+        })
+    }
+
+    pub fn model(&self) -> &ArmModel {
+        &self.model
+    }
+
+    pub fn friction_mut(&mut self, joint: usize) -> Option<&mut FrictionParams> {
+        self.friction.get_mut(joint)
+    }
+
+    /// Kinetic plus potential energy, J.
+    pub fn energy(&self) -> f64 {
+        let kin = self.model.kinematics(&self.position);
+        self.model.kinetic_energy(&kin, &self.velocity) + self.model.potential_energy(&kin)
+    }
+
+    /// One semi-implicit Euler step of length `h` under motor torques `motor_torque`
+    /// (N·m at the motors, already limited by the drive).
+    ///
+    /// With A = M + G_r + h·B (B the viscous coefficients) the step is
+    /// `A·θ̇⁺ = (M + G_r)·θ̇ + h·(g ⊙ τ_m − Cθ̇ − G) − λ`, `θ⁺ = θ + h·θ̇⁺`, where the
+    /// dry-friction impulse λ satisfies, per joint, |λ_i| ≤ h·F_i (F_i the stiction level
+    /// if the joint was still, else the Coulomb/Stribeck level) with λ_i opposing θ̇⁺_i,
+    /// and θ̇⁺_i = 0 whenever |λ_i| < h·F_i.
+    pub fn step(&mut self, motor_torque: &[f64; ARM_JOINTS], h: f64) {
+        let m = &self.model;
+        let kin = m.kinematics(&self.position);
+        let mass = m.mass_matrix(&kin);
+        let tau = m.gear.component_mul(&V3::from(*motor_torque));
+        let rhs = mass * self.velocity + h * (tau - m.bias(&kin, &self.velocity));
+        let mut a = mass;
+        let mut cap = V3::zeros();
+        for i in 0..ARM_JOINTS {
+            a[(i, i)] += h * self.friction[i].viscous;
+            cap[i] = h * friction::level(&self.friction[i], self.velocity[i]);
+        }
+        let Some(w) = spd_inverse(&a) else {
+            // Unreachable for a validated model (rotor inertias are positive).
+            return;
+        };
+        let v_free = w * rhs;
+        let v = if cap == V3::zeros() {
+            self.impulse = V3::zeros();
+            v_free
+        } else {
+            self.solve_dry_friction(&w, &v_free, &cap)
+        };
+        self.velocity = v;
+        self.position += h * v;
+    }
+
+    /// Projected Gauss-Seidel on `θ̇⁺ = v_free − W·λ`, |λ_i| ≤ cap_i, warm-started from
+    /// the previous step's impulses. Returns θ̇⁺ with stuck joints exactly at zero.
+    fn solve_dry_friction(&mut self, w: &M3, v_free: &V3, cap: &V3) -> V3 {
+        let mut lambda = self.impulse;
+        for i in 0..ARM_JOINTS {
+            lambda[i] = lambda[i].clamp(-cap[i], cap[i]);
+        }
+        let mut stuck = [false; ARM_JOINTS];
+        let inv_diag = V3::new(1.0 / w[(0, 0)], 1.0 / w[(1, 1)], 1.0 / w[(2, 2)]);
+        let tol = SWEEP_TOLERANCE * cap.amax();
+        for _ in 0..MAX_SWEEPS {
+            let mut change: f64 = 0.0;
+            for i in 0..ARM_JOINTS {
+                let wii = w[(i, i)];
+                // Velocity of joint i if its own impulse were zero.
+                let r = v_free[i] - w.row(i).transpose().dot(&lambda) + wii * lambda[i];
+                let vi = friction::project(r, wii * cap[i]);
+                let new = (r - vi) * inv_diag[i];
+                change = change.max((new - lambda[i]).abs());
+                lambda[i] = new;
+                stuck[i] = vi == 0.0;
+            }
+            if change <= tol {
+                break;
+            }
+        }
+        self.impulse = lambda;
+        let mut v = v_free - w * lambda;
+        for i in 0..ARM_JOINTS {
+            if stuck[i] {
+                v[i] = 0.0;
+            }
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use config::{Preset, Source};
+    use rand::{Rng, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
+
+    fn preset() -> Preset {
+        let source = Source::embedded("faraman-at2").expect("embedded preset");
+        config::load(&source, &[]).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn model() -> ArmModel {
+        ArmModel::new(&preset().plant.model).expect("rrr-arm")
+    }
+
+    fn random_v3(rng: &mut Pcg64Mcg, scale: f64) -> V3 {
+        V3::from_fn(|_, _| scale * rng.random_range(-1.0..1.0))
+    }
+
+    fn unit(j: usize) -> V3 {
+        V3::from_fn(|i, _| if i == j { 1.0 } else { 0.0 })
+    }
+
+    #[test]
+    fn mass_matrix_is_symmetric_positive_definite_and_equals_rnea_with_unit_accelerations() {
+        let m = model();
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        for _ in 0..500 {
+            let q = random_v3(&mut rng, std::f64::consts::PI);
+            let kin = m.kinematics(&q);
+            let mass = m.mass_matrix(&kin);
+            let scale = mass.amax();
+            assert!((mass - mass.transpose()).amax() <= 1e-14 * scale, "{mass}");
+            let eig = mass.symmetric_eigenvalues();
+            assert!(eig.min() > 0.0, "q = {q}: eigenvalues {eig}");
+            assert!(mass.cholesky().is_some());
+            // Independent of the Jacobian form: column j is the torque RNEA needs for
+            // a unit acceleration of joint j, at rest and without gravity.
+            for j in 0..ARM_JOINTS {
+                let col = m.inverse_dynamics(&kin, &V3::zeros(), &unit(j), false);
+                let diff = (col - mass.column(j)).amax();
+                assert!(diff <= 1e-12 * scale, "q = {q}, column {j}: {diff}");
+            }
+        }
+    }
+
+    #[test]
+    fn spd_inverse_inverts_and_refuses_what_is_not_positive_definite() {
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        for _ in 0..1000 {
+            let b = M3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let a = b * b.transpose() + M3::identity() * 1e-3;
+            let inv = spd_inverse(&a).expect("positive definite");
+            let err = (inv * a - M3::identity()).amax();
+            assert!(err < 1e-9 * a.amax() / 1e-3, "{err}");
+        }
+        let indefinite = M3::from_diagonal(&V3::new(1.0, -1.0, 1.0));
+        assert_eq!(spd_inverse(&indefinite), None);
+        assert_eq!(spd_inverse(&M3::from_element(f64::NAN)), None);
+    }
+
+    /// Total energy over `seconds` of free motion (no friction, no input) from `q0`
+    /// with velocity `qd0`: returns (largest |E − E0|, largest kinetic energy).
+    fn free_motion_energy_error(h: f64, seconds: f64, q0: V3, qd0: V3) -> (f64, f64) {
+        let p = preset();
+        let mut arm = Arm::new(
+            &p.plant.model,
+            [FrictionParams::NONE; ARM_JOINTS],
+            q0.into(),
+        )
+        .expect("rrr-arm");
+        arm.velocity = qd0;
+        let e0 = arm.energy();
+        let (mut worst, mut ke_max) = (0.0f64, 0.0f64);
+        let steps = (seconds / h).round() as usize;
+        for k in 0..steps {
+            arm.step(&[0.0; ARM_JOINTS], h);
+            if k % 10 != 9 {
+                continue;
+            }
+            worst = worst.max((arm.energy() - e0).abs());
+            let kin = arm.model.kinematics(&arm.position);
+            ke_max = ke_max.max(arm.model.kinetic_energy(&kin, &arm.velocity));
+        }
+        (worst, ke_max)
+    }
+
+    #[test]
+    fn total_energy_is_constant_without_friction_and_input() {
+        // Released from the home pose with a push on every joint, the arm swings and
+        // tumbles under gravity for 10 s. Relative drift: the largest |E(t) − E(0)| over
+        // the largest kinetic energy of the run (a scale that does not depend on where
+        // the potential's zero is).
+        let home = V3::from([0.0, std::f64::consts::FRAC_PI_4, std::f64::consts::PI]);
+        let push = V3::new(0.8, -0.5, 1.0);
+        let (worst, ke) = free_motion_energy_error(1e-4, 10.0, home, push);
+        let drift = worst / ke;
+        eprintln!(
+            "energy: largest |E - E0| = {worst:.3e} J over 10 s at h = 0.1 ms, largest \
+             kinetic energy {ke:.3} J, relative drift {drift:.2e}"
+        );
+        assert!(ke > 1.0, "the arm must really move ({ke} J)");
+        assert!(drift < 1e-3, "relative energy drift {drift:.3e}");
+        // First order in h: halving the step halves the error, so it is integration
+        // error, not a modelling error (which would not shrink with h).
+        let (worst_half, _) = free_motion_energy_error(5e-5, 2.0, home, push);
+        let (worst_full, _) = free_motion_energy_error(1e-4, 2.0, home, push);
+        let order = (worst_full / worst_half).log2();
+        eprintln!("energy error order in h: {order:.2}");
+        assert!(
+            order > 0.7,
+            "energy error does not shrink with h: order {order:.2}"
+        );
+    }
+
+    #[test]
+    fn mdot_minus_2c_is_skew_symmetric_and_c_qdot_is_the_rnea_velocity_term() {
+        let m = model();
+        let mut rng = Pcg64Mcg::seed_from_u64(11);
+        for _ in 0..200 {
+            let q = random_v3(&mut rng, std::f64::consts::PI);
+            let qd = random_v3(&mut rng, 2.0);
+            let kin = m.kinematics(&q);
+            let c = m.coriolis_matrix(&kin, &qd);
+            // Ṁ along the motion, by central differences (test only).
+            let eps = 1e-6;
+            let m_dot = (m.mass_matrix(&m.kinematics(&(q + eps * qd)))
+                - m.mass_matrix(&m.kinematics(&(q - eps * qd))))
+                / (2.0 * eps);
+            let n = m_dot - 2.0 * c;
+            let sym = (n + n.transpose()).amax();
+            assert!(
+                sym <= 1e-6 * (m_dot.amax() + c.amax()),
+                "q = {q}, qd = {qd}: |N + Nᵀ| = {sym}, N = {n}"
+            );
+            let coriolis = m.bias(&kin, &qd) - m.gravity_torque(&kin);
+            let diff = (c * qd - coriolis).amax();
+            assert!(diff <= 1e-12 * (coriolis.amax() + 1.0), "{diff}");
+        }
+    }
+
+    #[test]
+    fn gravity_at_the_zero_pose_matches_a_hand_calculation_from_the_dh_table() {
+        // At θ = 0 with α = (π/2, 0, −π/2) (the PUMA's first three frames): frame 1 has
+        // y up and z1 = −y0; frame 2 is frame 1 moved by a2 along x0; frame 3 is moved
+        // by a3 along x0 and d3 along −y0, with y3 = y0 and z3 up. Shoulder and elbow
+        // axes are both along −y0, through the origins of frames 1 and 2, so each
+        // holding torque is g·Σ m·(x of the centre of mass − x of the axis), and the
+        // waist (vertical axis) holds none.
+        let p = preset();
+        let config::PlantModel::RrrArm {
+            link, gravity_m_s2, ..
+        } = p.plant.model
+        else {
+            panic!("rrr-arm");
+        };
+        let x_c2 = link[1].dh_a_m + link[1].com_m[0];
+        let x_c3 = link[1].dh_a_m + link[2].dh_a_m + link[2].com_m[0];
+        let shoulder = gravity_m_s2 * (link[1].mass_kg * x_c2 + link[2].mass_kg * x_c3);
+        let elbow = gravity_m_s2 * link[2].mass_kg * (x_c3 - link[1].dh_a_m);
+        let m = model();
+        let g = m.gravity_torque(&m.kinematics(&V3::zeros()));
+        assert!(g[0].abs() < 1e-12, "{g}");
+        assert!(
+            (g[1] - shoulder).abs() < 1e-12 * shoulder,
+            "{g} vs {shoulder}"
+        );
+        assert!((g[2] - elbow).abs() < 1e-12 * shoulder, "{g} vs {elbow}");
+        // And the potential energy's zero-pose height of link 3's centre (z3 is up).
+        let kin = m.kinematics(&V3::zeros());
+        assert!((kin.com[2].z - link[2].com_m[2]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn gravity_torque_is_the_gradient_of_potential_energy() {
+        let m = model();
+        let mut rng = Pcg64Mcg::seed_from_u64(13);
+        for _ in 0..200 {
+            let q = random_v3(&mut rng, std::f64::consts::PI);
+            let g = m.gravity_torque(&m.kinematics(&q));
+            let eps = 1e-6;
+            for j in 0..ARM_JOINTS {
+                let up = m.potential_energy(&m.kinematics(&(q + eps * unit(j))));
+                let down = m.potential_energy(&m.kinematics(&(q - eps * unit(j))));
+                let grad = (up - down) / (2.0 * eps);
+                assert!(
+                    (grad - g[j]).abs() < 1e-6 * (1.0 + g.amax()),
+                    "q = {q}, joint {j}: ∂V = {grad}, G = {}",
+                    g[j]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn inverse_dynamics_of_forward_dynamics_returns_the_applied_torque() {
+        let m = model();
+        let mut rng = Pcg64Mcg::seed_from_u64(17);
+        for _ in 0..500 {
+            let q = random_v3(&mut rng, std::f64::consts::PI);
+            let qd = random_v3(&mut rng, 2.0);
+            let tau = random_v3(&mut rng, 100.0);
+            let qdd = m.forward_dynamics(&q, &qd, &tau);
+            let back = m.inverse_dynamics(&m.kinematics(&q), &qd, &qdd, true);
+            assert!(
+                (back - tau).amax() < 1e-10 * 100.0,
+                "τ = {tau}, back {back}"
+            );
+        }
+    }
+
+    #[test]
+    fn stuck_joints_stick_under_stiction_while_another_moves() {
+        let p = preset();
+        let mut friction = p.plant.friction;
+        // Waist and elbow: a breakaway level no coupling torque of this motion reaches;
+        // shoulder: the preset's friction, driven well past breakaway.
+        friction[0].stiction = 500.0;
+        friction[0].coulomb = 400.0;
+        friction[2].stiction = 500.0;
+        friction[2].coulomb = 400.0;
+        let home = p.trajectory.home;
+        let mut arm = Arm::new(
+            &p.plant.model,
+            [friction[0], friction[1], friction[2]],
+            [home[0], home[1], home[2]],
+        )
+        .expect("rrr-arm");
+        let g = arm
+            .model
+            .gravity_torque(&arm.model.kinematics(&arm.position));
+        let gear = arm.model.gear();
+        // Hold the shoulder's gravity and add 0.5 N·m at the motor (60 N·m at the
+        // joint, three times its breakaway) for 0.2 s.
+        let torque = [0.0, g[1] / gear[1] + 0.5, 0.0];
+        for _ in 0..2000 {
+            arm.step(&torque, 1e-4);
+            assert_eq!(arm.velocity[0], 0.0);
+            assert_eq!(arm.velocity[2], 0.0);
+        }
+        assert_eq!(arm.position[0], home[0]);
+        assert_eq!(arm.position[2], home[2]);
+        assert!(
+            arm.position[1] - home[1] > 0.01,
+            "{}",
+            arm.position[1] - home[1]
+        );
+    }
+
+    #[test]
+    fn below_breakaway_nothing_moves_and_above_it_the_joint_slips() {
+        let p = preset();
+        let f = p.plant.friction;
+        let home = p.trajectory.home;
+        let start = [home[0], home[1], home[2]];
+        let new = || Arm::new(&p.plant.model, [f[0], f[1], f[2]], start).expect("rrr-arm");
+        let arm = new();
+        let g = arm
+            .model
+            .gravity_torque(&arm.model.kinematics(&arm.position));
+        let gear = arm.model.gear();
+        for (level, moves) in [(0.95, false), (1.05, true)] {
+            let mut arm = new();
+            // Gravity held, plus a fraction of each joint's breakaway torque.
+            let torque: [f64; ARM_JOINTS] =
+                core::array::from_fn(|i| (g[i] + level * f[i].stiction) / gear[i]);
+            for _ in 0..10_000 {
+                arm.step(&torque, 1e-4);
+            }
+            for (i, start) in start.iter().enumerate() {
+                let moved = arm.position[i] - start;
+                if moves {
+                    assert!(
+                        moved > 1e-4,
+                        "joint {i} at {level}× breakaway moved {moved}"
+                    );
+                } else {
+                    assert_eq!(moved, 0.0, "joint {i} at {level}× breakaway");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_coasting_arm_comes_to_rest_without_chatter() {
+        let p = preset();
+        let f = p.plant.friction;
+        let home = p.trajectory.home;
+        let mut arm = Arm::new(
+            &p.plant.model,
+            [f[0], f[1], f[2]],
+            [home[0], home[1], home[2]],
+        )
+        .expect("rrr-arm");
+        arm.velocity = V3::new(0.3, -0.2, 0.25);
+        let kin = arm.model.kinematics(&arm.position);
+        let hold = arm
+            .model
+            .gravity_torque(&kin)
+            .component_div(&arm.model.gear());
+        let hold = [hold[0], hold[1], hold[2]];
+        let mut reversals = [0usize; ARM_JOINTS];
+        for _ in 0..20_000 {
+            let before = arm.velocity;
+            arm.step(&hold, 1e-4);
+            for i in 0..ARM_JOINTS {
+                if before[i] * arm.velocity[i] < 0.0 {
+                    reversals[i] += 1;
+                }
+            }
+        }
+        assert_eq!(arm.velocity, V3::zeros(), "still moving after 2 s");
+        // Coupling and the gravity change along the way may turn a joint once; an
+        // explicit friction scheme would flip its sign every step near zero.
+        assert!(reversals.iter().all(|&r| r <= 2), "{reversals:?}");
+    }
+
+    #[test]
+    fn tdc_stability_bound_holds_along_the_preset_trajectory() {
+        // Every joint follows home_i + p(t) with the same p(t), |p| ≤ A (eq. 32), so
+        // the segment home + p·(1, 1, 1), p ∈ [−A, A], contains the whole trajectory.
+        let p = preset();
+        let m = ArmModel::new(&p.plant.model).expect("rrr-arm");
+        let a = p.trajectory.amplitude;
+        let home = p.trajectory.home;
+        let n = 2001;
+        let range = m.command_inertia_range((0..n).map(|k| {
+            let s = -a + 2.0 * a * k as f64 / (n - 1) as f64;
+            [home[0] + s, home[1] + s, home[2] + s]
+        }));
+        for (i, (lo, hi)) in range.iter().enumerate() {
+            let mbar = p.controller.joint[i].mbar;
+            let worst = (1.0 - mbar / lo).abs().max((1.0 - mbar / hi).abs());
+            eprintln!(
+                "joint {i}: M_ii in [{lo:.5}, {hi:.5}] N·m/(rad/s²), M̄ = {mbar}, \
+                 M̄/M_ii in [{:.3}, {:.3}], max |1 − M̄/M_ii| = {worst:.3}",
+                mbar / hi,
+                mbar / lo
+            );
+            assert!(worst < 1.0, "joint {i}: |1 − M̄/M_ii| reaches {worst}");
+        }
+    }
+}
