@@ -24,8 +24,8 @@ use hal::{CommandMode, EncoderSpec, MAX_AXES};
 pub const EMBEDDED: [(&str, &str); 3] = [
     ("pendulum", include_str!("../presets/pendulum.toml")),
     ("jtm10", include_str!("../presets/jtm10.toml")),
-];
     ("faraman-at2", include_str!("../presets/faraman-at2.toml")),
+];
 
 /// A start-up error. Each says where (file, key), what (value) and what is allowed.
 #[derive(Debug, thiserror::Error)]
@@ -183,11 +183,11 @@ impl FrictionParams {
     };
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
 // The arm's variant is large, and the others small: boxing it would cost the runtime
 // parameters their `Copy` and put them on the heap, and a few hundred bytes copied at
 // start-up cost nothing.
 #[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PlantModel {
     /// The 1-DOF arm of section 3.2: a point mass on a massless rod, gravity.
     Pendulum {
@@ -202,7 +202,6 @@ pub enum PlantModel {
         resistance_ohm: f64,
         back_emf_v_s_per_m: f64,
     },
-}
     /// The spatial RRR arm standing in for the Faraman-AT2 (section 4.2): waist,
     /// shoulder and elbow of a PUMA-like arm, each joint driven by a motor through a
     /// gear, the command being the motor torque.
@@ -241,6 +240,7 @@ pub struct ArmLink {
     pub com_m: [f64; 3],
     /// Inertia tensor about the centre of mass, axes of frame i, kg·m² (symmetric).
     pub inertia_kg_m2: [[f64; 3]; 3],
+}
 
 impl PlantModel {
     /// The true inertia seen by the command, in command unit per joint acceleration,
@@ -256,9 +256,9 @@ impl PlantModel {
                 resistance_ohm,
                 ..
             } => Some(mass_kg * resistance_ohm / force_constant_n_per_a),
-        }
             // Configuration dependent: plant-sim computes M_ii(θ) along a trajectory.
             Self::RrrArm { .. } => None,
+        }
     }
 }
 

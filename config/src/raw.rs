@@ -117,12 +117,10 @@ pub struct RawPlant {
     pub initial_position: Option<Vec<f64>>,
     pub pendulum: Option<RawPendulum>,
     pub jtm10: Option<RawJtm10>,
+    pub rrr_arm: Option<RawRrrArm>,
     pub friction: Vec<RawFriction>,
 }
-    pub rrr_arm: Option<RawRrrArm>,
 
-#[derive(Debug, Clone, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
 /// The 3-DOF spatial arm (model "rrr-arm"): three geared revolute joints.
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -157,6 +155,8 @@ pub struct RawArmLink {
     pub inertia_kg_m2: [[f64; 3]; 3],
 }
 
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 pub struct RawPendulum {
     pub mass_kg: f64,
     pub length_m: f64,
