@@ -11,6 +11,7 @@
 //! so an override is validated exactly like the file.
 
 pub mod raw;
+pub mod runtime;
 mod validate;
 
 use std::path::Path;
@@ -280,6 +281,7 @@ pub struct Preset {
     pub controller: ControllerParams,
     pub trajectory: TrajectoryParams,
     pub plant: PlantParams,
+    pub runtime: runtime::RuntimeParams,
 }
 
 impl Preset {
@@ -387,6 +389,21 @@ pub fn apply_override(root: &mut toml::Value, arg: &str) -> Result<(), ConfigErr
             walked.push('.');
         }
         walked.push_str(part);
+        // A missing table is created (the schema check that follows refuses any table
+        // or key the preset cannot have, naming it); a missing array element is not.
+        if let toml::Value::Table(t) = node {
+            if !t.contains_key(part.as_str()) && part.parse::<usize>().is_err() {
+                t.insert(part.clone(), toml::Value::Table(toml::Table::new()));
+            }
+        }
+        if let (toml::Value::Array(a), Ok(i)) = (&*node, part.parse::<usize>()) {
+            if i >= a.len() {
+                return Err(err(format!(
+                    "`{walked}`: index {i} out of range (0..{})",
+                    a.len()
+                )));
+            }
+        }
         node = step(node, part)
             .ok_or_else(|| err(format!("`{walked}` does not exist in the preset")))?;
     }

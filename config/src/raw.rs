@@ -13,6 +13,8 @@ pub struct RawPreset {
     pub controller: RawController,
     pub trajectory: RawTrajectory,
     pub plant: RawPlant,
+    #[serde(default)]
+    pub runtime: crate::runtime::RawRuntime,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]

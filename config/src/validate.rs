@@ -441,6 +441,7 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
             initial_position,
             friction,
         },
+        runtime: crate::runtime::validate(&raw.runtime, file)?,
     })
 }
 
