@@ -74,6 +74,9 @@ fn law_and_in_process_exchange_allocate_nothing() {
         ("pendulum", "tdcge"),
         ("jtm10", "tdcsa"),
         ("jtm10", "tdcge"),
+        // RNEA, mass matrix, Cholesky and the friction solver on every substep.
+        ("faraman-at2", "tdc"),
+        ("faraman-at2", "tdcge"),
     ] {
         let p = preset(
             name,
