@@ -4,12 +4,14 @@
 //! [`DeviceServer`] wraps it with the rules every backend must follow identically:
 //! validate the command, answer handshakes without advancing, check that sequence
 //! numbers increase, hold the safe output (zero) on anything invalid or disabled, and
-//! stamp the feedback. The in-process backend and the shared-memory device end both call
+//! stamp the feedback. A valid handshake (sync) command starts a new session: the
+//! sequence starts again and the faults of the previous session are cleared, so that a
+//! restarted controller can drive a drive that kept running. The in-process backend and the shared-memory device end both call
 //! [`DeviceServer::answer`], so they cannot drift apart.
 
 use crate::message::{
     CommandMode, DriveCommand, DriveFeedback, FAULT_BAD_COMMAND, FAULT_LIMITED, FAULT_SEQUENCE,
-    MAX_AXES, STATUS_ENABLED, STATUS_SAFE_OUTPUT,
+    FAULT_WATCHDOG, MAX_AXES, STATUS_ENABLED, STATUS_SAFE_OUTPUT,
 };
 
 /// A drive, real or simulated, as the HAL sees it.
@@ -83,6 +85,11 @@ impl<D: DriveDevice> DeviceServer<D> {
         let axes = self.device.axes();
         let mut status = 0;
         let valid = command.check(axes, self.device.mode()).is_ok();
+        if valid && command.is_sync() {
+            // A new session: a (re)started controller begins its own sequence.
+            self.last_seq = None;
+            self.fault = 0;
+        }
         let in_order = self.last_seq.is_none_or(|last| command.seq > last);
         if !valid {
             self.fault |= FAULT_BAD_COMMAND;
@@ -98,7 +105,9 @@ impl<D: DriveDevice> DeviceServer<D> {
                 Advance::Period => self.period_s,
                 Advance::Elapsed(dt) => dt,
             };
-            let apply = valid && in_order && command.is_enabled();
+            // A tripped watchdog holds the safe output until the next session.
+            let apply =
+                valid && in_order && command.is_enabled() && self.fault & FAULT_WATCHDOG == 0;
             let zero = [0.0; MAX_AXES];
             let output = if apply {
                 &command.value[..axes]
@@ -128,6 +137,26 @@ impl<D: DriveDevice> DeviceServer<D> {
         self.device.sample(&mut feedback.counts[..axes]);
         self.served += 1;
         feedback
+    }
+
+    /// The watchdog expired: no fresh command came within the drive's watchdog time.
+    /// The drive holds its safe output (zero), whatever later commands say, and
+    /// reports [`FAULT_WATCHDOG`] until the next session (a handshake). `elapsed_s` is the real time that passed without a command, for
+    /// which the device is advanced under the safe output; `None` in lockstep, where
+    /// time passes only with commands.
+    pub fn watchdog_expired(&mut self, elapsed_s: Option<f64>) {
+        self.fault |= FAULT_WATCHDOG;
+        if let Some(dt) = elapsed_s {
+            let zero = [0.0; MAX_AXES];
+            let axes = self.device.axes();
+            self.device.advance(&zero[..axes], dt);
+            self.time_ns += (dt * 1e9).round() as u64;
+        }
+    }
+
+    /// Fault bits the next feedback will carry.
+    pub fn fault(&self) -> u32 {
+        self.fault
     }
 
     /// Clears the sticky fault bits (after the controller has seen them).

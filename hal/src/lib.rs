@@ -10,12 +10,15 @@
 //! - [`device`]: the drive's side, [`DriveDevice`], and the [`DeviceServer`] rules that
 //!   every backend applies identically;
 //! - [`in_process`]: a backend with the device linked in, one period per exchange;
-//! - `ipc` (feature `iceoryx2`): both ends over iceoryx2 zero-copy shared memory.
+//! - `ipc` (feature `iceoryx2`): both ends over iceoryx2 zero-copy shared memory:
+//!   `ControllerEnd` (a backend) and `DeviceEnd` (the library API of a drive process).
 
 pub mod backend;
 pub mod device;
 pub mod encoder;
 pub mod in_process;
+#[cfg(feature = "iceoryx2")]
+pub mod ipc;
 pub mod message;
 
 pub use backend::{DriveBackend, ErrorKind, HalError};

@@ -4,6 +4,10 @@
 //! memory unchanged. A receiver never trusts a message: [`DriveCommand::check`] and
 //! [`DriveFeedback::check`] validate everything a peer process could get wrong.
 
+// The iceoryx2 derive names the trait unqualified.
+#[cfg(feature = "iceoryx2")]
+use iceoryx2::prelude::ZeroCopySend;
+
 /// Largest number of axes one message carries. Messages are sized for it; the number
 /// in use is carried in each message and fixed at start-up.
 pub const MAX_AXES: usize = 6;
@@ -64,6 +68,8 @@ pub const FAULT_LIMITED: u32 = 1 << 3;
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+// The wire name both processes must agree on; bump it with any layout change.
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::DriveCommand.v1"))]
 pub struct DriveCommand {
     /// Strictly increasing per run; the feedback names the one it answers.
     pub seq: u64,
@@ -85,6 +91,7 @@ pub struct DriveCommand {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::DriveFeedback.v1"))]
 pub struct DriveFeedback {
     /// The `seq` of the command this feedback answers.
     pub answers_seq: u64,
