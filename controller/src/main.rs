@@ -1,15 +1,21 @@
 //! The `controller` binary: loads a preset, connects a backend, runs the loop on its own
 //! thread, reports.
+//!
+//! With `--backend iceoryx2` the drive is another process on shared memory (`plant-sim`
+//! or a drive-I/O process) found by its service prefix; `--spawn-plant` starts
+//! `plant-sim` as a child on the same preset, waits for it, and stops and reaps it at
+//! the end.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use clap::Parser;
 use config::runtime::{BackendKind, Mode, Overrun};
 use config::{ConfigError, Preset, Source};
-use controller::cycle::Controller;
+use controller::cycle::{Controller, TrackingStats};
 use controller::recorder::{Layout, Overflow, RecordSink, Recorder};
 use controller::report::{RecordingSummary, Summary};
 use controller::rt::{self, RtSettings};
@@ -52,6 +58,16 @@ struct Cli {
     /// Record every cycle (CSV).
     #[arg(long, value_name = "PATH")]
     record: Option<PathBuf>,
+    /// Start plant-sim as a child process on the same preset, --set overrides, service
+    /// prefix and mode (with --backend iceoryx2), and stop it at the end.
+    #[arg(long)]
+    spawn_plant: bool,
+    /// The plant-sim executable for --spawn-plant (default: next to this executable).
+    #[arg(long, value_name = "PATH")]
+    plant_sim: Option<PathBuf>,
+    /// How long to wait for the drive to come up and answer the handshake (iceoryx2).
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    startup_timeout_s: f64,
 }
 
 fn embedded_names() -> clap::builder::PossibleValuesParser {
@@ -103,9 +119,23 @@ fn toml_string(s: &str) -> String {
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
 
-type Backend = Box<dyn DriveBackend + Send>;
+/// Opened on the loop thread that uses it: iceoryx2's ports are not `Send`.
+type Backend = Box<dyn DriveBackend>;
 
-fn open_backend(preset: &Preset) -> Result<(Backend, &'static str), AppError> {
+fn backend_name(kind: BackendKind) -> &'static str {
+    match kind {
+        BackendKind::InProcess => "in-process",
+        BackendKind::Iceoryx2 => "iceoryx2",
+    }
+}
+
+/// Opens the configured backend; for a drive in another process, waits until it is
+/// there (`keep_waiting` returning false gives up early, e.g. on Ctrl-C).
+fn open_backend(
+    preset: &Preset,
+    startup_timeout: Duration,
+    keep_waiting: &mut dyn FnMut() -> Result<(), AppError>,
+) -> Result<Backend, AppError> {
     match preset.runtime.backend {
         BackendKind::InProcess => {
             let plant = SimPlant::from_preset(preset).map_err(|_| {
@@ -114,19 +144,157 @@ fn open_backend(preset: &Preset) -> Result<(Backend, &'static str), AppError> {
                     preset.name()
                 ))
             })?;
-            Ok((
-                Box::new(InProcess::new(plant, preset.controller.period_s)),
-                "in-process",
+            Ok(Box::new(InProcess::new(plant, preset.controller.period_s)))
+        }
+        #[cfg(feature = "iceoryx2")]
+        BackendKind::Iceoryx2 => {
+            use hal::ipc::{ControllerEnd, IpcConfig};
+            let end = ControllerEnd::open(
+                &IpcConfig::new(preset.runtime.service_prefix()),
+                preset.axes(),
+                Duration::from_secs_f64(preset.runtime.exchange_timeout_s),
+                startup_timeout,
+            )
+            .map_err(|e| AppError::Startup(e.to_string()))?;
+            let mut aborted = None;
+            let waited = end.wait_for_drive(|| match keep_waiting() {
+                Ok(()) => true,
+                Err(e) => {
+                    aborted = Some(e);
+                    false
+                }
+            });
+            if let Some(e) = aborted {
+                return Err(e);
+            }
+            waited.map_err(|e| AppError::Startup(e.to_string()))?;
+            // Start-up, before the loop: the one line that says the pair has met.
+            tracing::info!(service_prefix = end.service_prefix(), "drive connected");
+            Ok(Box::new(end))
+        }
+        #[cfg(not(feature = "iceoryx2"))]
+        BackendKind::Iceoryx2 => {
+            let _ = (startup_timeout, keep_waiting);
+            Err(AppError::Startup(
+                "runtime.backend = \"iceoryx2\": this build has no shared-memory backend \
+                 (build the controller with its default feature `iceoryx2`)"
+                    .into(),
             ))
         }
-        BackendKind::Iceoryx2 => Err(AppError::Startup(
-            "runtime.backend = \"iceoryx2\": this build has no shared-memory backend".into(),
-        )),
+    }
+}
+
+/// plant-sim as a child process: in its own process group, so that the terminal's
+/// Ctrl-C reaches only the controller, which disables the drive before it stops the
+/// child; and killed by the kernel if the controller dies first.
+struct PlantChild {
+    child: Arc<Mutex<std::process::Child>>,
+}
+
+impl PlantChild {
+    fn spawn(cli: &Cli, preset: &Preset) -> Result<Self, AppError> {
+        use std::os::unix::process::CommandExt;
+        let exe = match &cli.plant_sim {
+            Some(p) => p.clone(),
+            None => std::env::current_exe()
+                .map_err(|e| AppError::Startup(format!("cannot locate this executable: {e}")))?
+                .with_file_name("plant-sim"),
+        };
+        if !exe.is_file() {
+            return Err(AppError::Startup(format!(
+                "--spawn-plant: no plant-sim at {}: build it with `cargo build --release` \
+                 (or give --plant-sim PATH)",
+                exe.display()
+            )));
+        }
+        let mut cmd = std::process::Command::new(&exe);
+        match &cli.config {
+            Some(path) => cmd.arg("--config").arg(path),
+            None => cmd.arg("--preset").arg(&cli.preset),
+        };
+        for s in &cli.set {
+            cmd.arg("--set").arg(s);
+        }
+        let mode = match preset.runtime.mode {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        };
+        cmd.arg("--service-prefix")
+            .arg(preset.runtime.service_prefix())
+            .arg("--mode")
+            .arg(mode)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .process_group(0);
+        // SAFETY: prctl and getppid are async-signal-safe and touch only the child.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| AppError::Startup(format!("cannot start {}: {e}", exe.display())))?;
+        tracing::info!(pid = child.id(), exe = %exe.display(), "plant-sim started");
+        Ok(Self {
+            child: Arc::new(Mutex::new(child)),
+        })
+    }
+
+    /// An error if the child has exited (it should serve until stopped).
+    fn check_running(child: &Mutex<std::process::Child>) -> Result<(), AppError> {
+        let mut c = child.lock().unwrap_or_else(|p| p.into_inner());
+        match c.try_wait() {
+            Ok(None) => Ok(()),
+            Ok(Some(status)) => Err(AppError::Startup(format!(
+                "plant-sim exited ({status}) before it served; see its error above"
+            ))),
+            Err(e) => Err(AppError::Startup(format!("cannot watch plant-sim: {e}"))),
+        }
+    }
+
+    /// SIGTERM, then waits (SIGKILL after 5 s) and reaps it.
+    fn stop(&self) {
+        let mut c = self.child.lock().unwrap_or_else(|p| p.into_inner());
+        if let Ok(Some(_)) = c.try_wait() {
+            return;
+        }
+        // SAFETY: a plain syscall on our own child's pid, which is not reaped yet.
+        unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        loop {
+            match c.try_wait() {
+                Ok(Some(status)) if status.success() => {
+                    tracing::info!("plant-sim stopped");
+                    return;
+                }
+                Ok(Some(status)) => {
+                    tracing::warn!("plant-sim ended with {status}");
+                    return;
+                }
+                Ok(None) if std::time::Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                _ => {
+                    tracing::warn!("plant-sim did not stop on SIGTERM: killing it");
+                    let _ = c.kill();
+                    let _ = c.wait();
+                    return;
+                }
+            }
+        }
+    }
+}
+
+impl Drop for PlantChild {
+    fn drop(&mut self) {
+        self.stop();
     }
 }
 
 struct LoopResult {
-    ctl: Controller<Backend>,
+    stats: TrackingStats,
     sink: Option<RecordSink>,
     timing: TimingStats,
     ending: Ending,
@@ -163,7 +331,27 @@ fn log_preflight(preflight: &rt::Preflight) {
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     let preset = load(cli)?;
-    let (backend, backend_name) = open_backend(&preset)?;
+    let backend_name = backend_name(preset.runtime.backend);
+    if !(cli.startup_timeout_s.is_finite() && cli.startup_timeout_s > 0.0) {
+        return Err(AppError::Startup(format!(
+            "--startup-timeout-s {}: must be a positive number of seconds",
+            cli.startup_timeout_s
+        )));
+    }
+    let startup_timeout = Duration::from_secs_f64(cli.startup_timeout_s);
+    let plant = if cli.spawn_plant {
+        if preset.runtime.backend != BackendKind::Iceoryx2 {
+            return Err(AppError::Startup(
+                "--spawn-plant needs --backend iceoryx2 (runtime.backend): the in-process \
+                 backend has the plant linked in"
+                    .into(),
+            ));
+        }
+        Some(PlantChild::spawn(cli, &preset)?)
+    } else {
+        None
+    };
+    let child = plant.as_ref().map(|p| Arc::clone(&p.child));
     let realtime = preset.runtime.mode == Mode::Realtime;
     let rt_settings = if realtime {
         RtSettings {
@@ -220,8 +408,8 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
         cycles,
         "starting"
     );
-    let mut ctl = Controller::new(&preset, backend);
     let mut sink = sink;
+    let loop_stop = Arc::clone(&stop);
     // The loop thread applies its real-time settings and hands the preflight back over a
     // channel; everything a person reads is logged here, never on the loop thread.
     let (preflight_tx, preflight_rx) = std::sync::mpsc::channel();
@@ -229,6 +417,20 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
         .name("control-loop".into())
         .stack_size(16 << 20)
         .spawn(move || -> Result<LoopResult, AppError> {
+            let stop = loop_stop;
+            let mut keep_waiting = || {
+                if stop.load(Ordering::Relaxed) {
+                    return Err(AppError::Startup(
+                        "interrupted while waiting for the drive".into(),
+                    ));
+                }
+                match &child {
+                    Some(c) => PlantChild::check_running(c),
+                    None => Ok(()),
+                }
+            };
+            let backend = open_backend(&preset, startup_timeout, &mut keep_waiting)?;
+            let mut ctl = Controller::new(&preset, backend);
             let mut _rt_guard = None;
             if realtime {
                 match rt::apply(&rt_settings) {
@@ -247,7 +449,13 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
             ctl.start()?;
             let ending = runtime::run(&mut ctl, cycles, pacing, sink.as_mut(), &stop, &mut timing);
             let stop_error = ctl.stop().err();
-            Ok(LoopResult { ctl, sink, timing, ending, stop_error })
+            Ok(LoopResult {
+                stats: *ctl.stats(),
+                sink,
+                timing,
+                ending,
+                stop_error,
+            })
         })
         .map_err(|e| AppError::Startup(format!("cannot start the control thread: {e}")))?;
     if let Ok(preflight) = preflight_rx.recv() {
@@ -263,9 +471,11 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     let result = loop_thread
         .join()
         .map_err(|_| AppError::Startup("control thread panicked".into()))?;
+    // The drive is disabled and the loop's end of the services released: stop the child.
+    drop(plant);
     let (summary, ending) = match result {
         Ok(LoopResult {
-            ctl,
+            stats,
             sink,
             timing,
             ending,
@@ -274,7 +484,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
             if let Some(e) = stop_error {
                 tracing::warn!("disabling command failed: {e}");
             }
-            let mut summary = Summary::new(&preset, backend_name, ctl.stats());
+            let mut summary = Summary::new(&preset, backend_name, &stats);
             if realtime {
                 let t = timing.summary();
                 tracing::info!(

@@ -1,0 +1,165 @@
+//! The `plant-sim` binary: serves a preset's simulated plant on the HAL's shared-memory
+//! channels until stopped, exactly as a drive-I/O process would serve real drives.
+//!
+//! ```text
+//! plant-sim [--config PRESET.toml | --preset NAME] [--set KEY=VALUE]...
+//!           [--service-prefix P] [--mode lockstep|realtime] [--watchdog-ms MS]
+//! ```
+//!
+//! Everything that comes from outside is validated: the preset and its overrides by
+//! `config::load` (the same rules as the controller's), every command by
+//! `hal::DeviceServer` (a malformed one is answered with the safe output and a fault).
+//! Ctrl-C or SIGTERM stops it: it releases its services and exits 0.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use clap::Parser;
+use config::runtime::Mode;
+use config::{ConfigError, Source};
+use hal::DeviceServer;
+use hal::ipc::{DeviceEnd, IpcConfig, IpcError, Pacing, ServeSettings};
+use plant_sim::SimPlant;
+
+/// Serves a preset's simulated plant on the HAL channels (iceoryx2 shared memory).
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    /// Preset file (TOML). Without it, the embedded preset named by --preset.
+    #[arg(long, value_name = "PATH")]
+    config: Option<PathBuf>,
+    /// Embedded preset to use when --config is not given.
+    #[arg(long, default_value = "pendulum", value_parser = embedded_names())]
+    preset: String,
+    /// Override any preset key, validated like the file: --set plant.seed=7
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Prefix of the shared-memory service names (overrides runtime.service_prefix).
+    #[arg(long, value_name = "PREFIX")]
+    service_prefix: Option<String>,
+    /// Timing mode (overrides runtime.mode): one period per command, or real time.
+    #[arg(long, value_parser = ["lockstep", "realtime"])]
+    mode: Option<String>,
+    /// Watchdog: with no fresh command for this long while enabled, hold the safe
+    /// output and report the watchdog fault. 0 disables it. Default: 50 ms in real
+    /// time, none in lockstep (where time passes only with commands).
+    #[arg(long, value_name = "MS")]
+    watchdog_ms: Option<f64>,
+    /// Busy-poll this long for the next command before blocking, µs.
+    #[arg(long, value_name = "US", default_value_t = 100)]
+    spin_us: u64,
+}
+
+fn embedded_names() -> clap::builder::PossibleValuesParser {
+    clap::builder::PossibleValuesParser::new(config::EMBEDDED.map(|(n, _)| n))
+}
+
+#[derive(Debug, thiserror::Error)]
+enum AppError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("preset {0}: its plant model cannot be simulated")]
+    Unsupported(String),
+    #[error("--watchdog-ms {0}: must be a finite number of ms, 0 to 60000")]
+    Watchdog(f64),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("serving stopped: {0}")]
+    Serve(hal::HalError),
+    #[error("cannot install the Ctrl-C handler: {0}")]
+    Signal(#[from] ctrlc::Error),
+}
+
+fn toml_string(s: &str) -> String {
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+}
+
+fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
+    let source = match &cli.config {
+        Some(path) => Source::file(path)?,
+        None => Source::embedded(&cli.preset).ok_or_else(|| ConfigError::Override {
+            arg: cli.preset.clone(),
+            message: "no such embedded preset".into(),
+        })?,
+    };
+    let mut overrides = Vec::new();
+    for (key, value) in [
+        ("runtime.mode", &cli.mode),
+        ("runtime.service_prefix", &cli.service_prefix),
+    ] {
+        if let Some(v) = value {
+            overrides.push(format!("{key}={}", toml_string(v)));
+        }
+    }
+    overrides.extend(cli.set.iter().cloned());
+    let preset = config::load(&source, &overrides)?;
+
+    let realtime = preset.runtime.mode == Mode::Realtime;
+    let watchdog = match cli.watchdog_ms {
+        Some(ms) if !(ms.is_finite() && (0.0..=60_000.0).contains(&ms)) => {
+            return Err(AppError::Watchdog(ms));
+        }
+        Some(0.0) => None,
+        Some(ms) => Some(Duration::from_secs_f64(ms / 1000.0)),
+        None if realtime => Some(Duration::from_millis(50)),
+        None => None,
+    };
+    let plant =
+        SimPlant::from_preset(&preset).map_err(|_| AppError::Unsupported(preset.name().into()))?;
+    let mut server = DeviceServer::new(plant, preset.controller.period_s);
+    let ipc = IpcConfig {
+        service_prefix: preset.runtime.service_prefix().to_owned(),
+        spin: Duration::from_micros(cli.spin_us),
+    };
+    let mut end = DeviceEnd::open(&ipc)?;
+    let pacing = if realtime {
+        Pacing::Realtime
+    } else {
+        Pacing::Lockstep
+    };
+    tracing::info!(
+        preset = preset.name(),
+        service_prefix = end.service_prefix(),
+        mode = if realtime { "realtime" } else { "lockstep" },
+        watchdog_ms = watchdog.map(|w| w.as_secs_f64() * 1e3),
+        "serving"
+    );
+    let report = end
+        .serve(&mut server, &ServeSettings::new(pacing, watchdog), stop)
+        .map_err(AppError::Serve)?;
+    drop(end);
+    tracing::info!(
+        commands = report.commands,
+        sessions = report.sessions,
+        watchdog_trips = report.watchdog_trips,
+        simulated_s = server.device().time_s(),
+        "stopped: services released"
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    let result = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .map_err(AppError::from)
+        .and_then(|()| run(&cli, &stop));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("plant-sim: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
