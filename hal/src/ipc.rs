@@ -582,14 +582,15 @@ impl DriveBackend for ControllerEnd {
         } else {
             self.exchange_timeout
         };
-        let mut now = Instant::now();
-        let deadline = now + timeout;
         if self.ep.send(command)? == 0 {
             return Err(self.failure(
                 "no drive subscribes to the command service",
                 "no drive subscribes to the command service",
             ));
         }
+        // After the send: off the round trip's critical path.
+        let mut now = Instant::now();
+        let deadline = now + timeout;
         loop {
             match self.ep.receive_until(now, deadline)? {
                 Some((fb, _)) if fb.answers_seq == command.seq => {
