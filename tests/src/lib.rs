@@ -1,5 +1,8 @@
 //! Shared helpers for the integration tests in this folder.
 
+pub mod bins;
+pub mod rig;
+
 use config::{Preset, Source};
 use controller::cycle::{Controller, CycleRecord, NoClock, TrackingStats};
 use hal::InProcess;

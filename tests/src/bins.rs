@@ -1,0 +1,170 @@
+//! The workspace's binaries as separate processes, for the two-process tests.
+//!
+//! The binaries belong to other packages, so cargo does not build them for these tests:
+//! build them first in the same profile (the README's test command does:
+//! `cargo build --release -p controller -p plant-sim && cargo test --release -p tdc-tests`).
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+/// `target/<profile>/<name>`, found from this test executable
+/// (`target/<profile>/deps/<test>-<hash>`).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    let profile_dir = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .expect("target/<profile>/deps");
+    let path = profile_dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: build the binaries first, in the profile of the tests: \
+         `cargo build --release -p controller -p plant-sim` (or without --release for a \
+         debug test run)",
+        path.display()
+    );
+    path
+}
+
+pub fn controller() -> Command {
+    let mut c = Command::new(bin("controller"));
+    c.env("RUST_LOG", "info").env("NO_COLOR", "1");
+    c
+}
+
+pub fn plant_sim() -> Command {
+    let mut c = Command::new(bin("plant-sim"));
+    c.env("RUST_LOG", "info").env("NO_COLOR", "1");
+    c
+}
+
+/// The text without ANSI colour sequences (`ESC [ ... letter`).
+pub fn plain(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Runs to completion; panics with both outputs if it fails.
+pub fn run_ok(cmd: &mut Command) -> Output {
+    let mut out = cmd.output().expect("spawn");
+    out.stderr = plain(&String::from_utf8_lossy(&out.stderr)).into_bytes();
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed with {}\n--- stdout\n{}\n--- stderr\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// A running process whose stderr is read line by line; killed if dropped running.
+#[derive(Debug)]
+pub struct Running {
+    child: Option<Child>,
+    lines: Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Running {
+    pub fn spawn(cmd: &mut Command) -> Self {
+        let mut child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        let stderr = child.stderr.take().expect("stderr");
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if tx.send(plain(&line)).is_err() {
+                    break;
+                }
+            }
+        });
+        Self {
+            child: Some(child),
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().map_or(0, |c| c.id() as i32)
+    }
+
+    /// Waits (up to `timeout`, a bound against a hung test, not a timing assertion) for
+    /// a stderr line containing `needle`.
+    pub fn wait_for_line(&mut self, needle: &str, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    let hit = line.contains(needle);
+                    self.seen.push(line.clone());
+                    if hit {
+                        return line;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => panic!(
+                    "no stderr line with {needle:?}; got:\n{}",
+                    self.seen.join("\n")
+                ),
+            }
+        }
+    }
+
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: a plain syscall on our own, not yet reaped, child.
+        unsafe { libc_kill(self.pid(), sig) };
+    }
+
+    /// Waits for the exit; returns the status, stdout and all of stderr.
+    pub fn finish(mut self) -> (std::process::ExitStatus, String, String) {
+        let mut child = self.child.take().expect("running");
+        let mut stdout = String::new();
+        if let Some(mut out) = child.stdout.take() {
+            std::io::Read::read_to_string(&mut out, &mut stdout).expect("stdout");
+        }
+        let status = child.wait().expect("wait");
+        while let Ok(line) = self.lines.recv_timeout(Duration::from_secs(5)) {
+            self.seen.push(line);
+        }
+        (status, stdout, self.seen.join("\n"))
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+pub const SIGINT: i32 = 2;
+pub const SIGKILL: i32 = 9;
+pub const SIGTERM: i32 = 15;
+
+unsafe extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}

@@ -1,0 +1,331 @@
+//! The real binaries as separate processes over iceoryx2: `controller --spawn-plant`,
+//! `plant-sim` and `controller` started apart, a second controller refused, Ctrl-C and
+//! a killed drive. Every test has its own service prefix, so they run in parallel.
+//!
+//! Build the binaries first (see `tdc_tests::bins`).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use hal::ipc::{ControllerEnd, IpcConfig};
+use hal::message::FLAG_ENABLE;
+use hal::{CommandMode, DriveBackend, DriveCommand, ErrorKind};
+use tdc_tests::bins::{self, Running, SIGINT, SIGKILL, run_ok};
+use tdc_tests::rig::{shm_files, unique_prefix};
+
+/// Bound on waiting for a process to say something; a hung test fails instead of
+/// hanging. Not a timing assertion.
+const PATIENCE: Duration = Duration::from_secs(60);
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tdc-two-process-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(name)
+}
+
+fn file_prefix(prefix: &str) -> String {
+    IpcConfig::new(prefix).file_prefix()
+}
+
+/// The controller's recording of a run, in-process or over iceoryx2 with plant-sim as
+/// a child process.
+fn record(args: &[&str], iceoryx2: Option<&str>, name: &str) -> Vec<u8> {
+    let path = tmp(name);
+    let mut cmd = bins::controller();
+    cmd.args(args).arg("--record").arg(&path);
+    if let Some(prefix) = iceoryx2 {
+        cmd.args([
+            "--backend",
+            "iceoryx2",
+            "--spawn-plant",
+            "--service-prefix",
+            prefix,
+        ]);
+    }
+    run_ok(&mut cmd);
+    std::fs::read(&path).expect("recording")
+}
+
+#[test]
+fn lockstep_over_iceoryx2_records_bit_identically_to_in_process() {
+    let cases: [(&str, &[&str]); 5] = [
+        (
+            "pendulum-tdcge",
+            &["--preset", "pendulum", "--law", "tdcge"],
+        ),
+        (
+            "pendulum-tdc",
+            &["--preset", "pendulum", "--law", "tdc", "--duration-s", "3"],
+        ),
+        (
+            "jtm10-tdcsa",
+            &["--preset", "jtm10", "--law", "tdcsa", "--duration-s", "3"],
+        ),
+        (
+            // Sensor noise: the drive's random stream must be consumed identically.
+            "jtm10-noise",
+            &[
+                "--preset",
+                "jtm10",
+                "--duration-s",
+                "3",
+                "--set",
+                "plant.noise_counts=2.0",
+                "--set",
+                "plant.seed=7",
+            ],
+        ),
+        (
+            "faraman-at2",
+            &["--preset", "faraman-at2", "--duration-s", "3"],
+        ),
+    ];
+    for (name, args) in cases {
+        let prefix = unique_prefix(&format!("bitident-{name}"));
+        let local = record(args, None, &format!("{name}-in-process.csv"));
+        let remote = record(args, Some(&prefix), &format!("{name}-iceoryx2.csv"));
+        let rows = local.iter().filter(|&&b| b == b'\n').count();
+        assert!(rows > 1000, "{name}: {rows} rows");
+        assert!(
+            local == remote,
+            "{name}: the iceoryx2 recording differs from the in-process one"
+        );
+        assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+    }
+}
+
+#[test]
+fn spawn_plant_runs_the_whole_system_and_prints_the_table() {
+    let prefix = unique_prefix("spawn-plant");
+    let summary = tmp("spawn-plant.json");
+    let out = run_ok(
+        bins::controller()
+            .args([
+                "--backend",
+                "iceoryx2",
+                "--spawn-plant",
+                "--service-prefix",
+                &prefix,
+            ])
+            .arg("--summary-json")
+            .arg(&summary),
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("pendulum / tdcge / iceoryx2 backend"),
+        "{table}"
+    );
+    assert!(table.contains("joint1"), "{table}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("plant-sim stopped"), "{stderr}");
+    assert!(stderr.contains("stopped: services released"), "{stderr}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
+    assert_eq!(json["backend"], "iceoryx2");
+    assert_eq!(json["cycles"], 8000);
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}
+
+#[test]
+fn realtime_over_iceoryx2_runs_at_the_period() {
+    let prefix = unique_prefix("realtime");
+    let summary = tmp("realtime.json");
+    // A watchdog generous for a loaded test machine (the default is 50 ms).
+    let mut plant = Running::spawn(bins::plant_sim().args([
+        "--service-prefix",
+        &prefix,
+        "--mode",
+        "realtime",
+        "--watchdog-ms",
+        "2000",
+    ]));
+    plant.wait_for_line("serving", PATIENCE);
+    run_ok(
+        bins::controller()
+            .args([
+                "--backend",
+                "iceoryx2",
+                "--mode",
+                "realtime",
+                "--duration-s",
+                "1.5",
+                "--service-prefix",
+                &prefix,
+                "--set",
+                "runtime.allow_degraded=true",
+                "--set",
+                "runtime.priority=0",
+            ])
+            .arg("--summary-json")
+            .arg(&summary),
+    );
+    plant.signal(SIGINT);
+    let (status, _, stderr) = plant.finish();
+    assert!(status.success(), "{status}\n{stderr}");
+    assert!(stderr.contains("watchdog_trips=0"), "{stderr}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
+    assert_eq!(json["backend"], "iceoryx2");
+    assert!(json["timing"].is_object(), "{json}");
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}
+
+#[test]
+fn plant_sim_serves_controllers_started_separately_and_stops_on_ctrl_c() {
+    let prefix = unique_prefix("separate");
+    let mut plant = Running::spawn(bins::plant_sim().args(["--service-prefix", &prefix]));
+    plant.wait_for_line("serving", PATIENCE);
+    let mut tables = Vec::new();
+    // Two controllers, one after the other: the second begins a new session.
+    for _ in 0..2 {
+        let out = run_ok(bins::controller().args([
+            "--backend",
+            "iceoryx2",
+            "--service-prefix",
+            &prefix,
+            "--duration-s",
+            "2",
+        ]));
+        tables.push(String::from_utf8_lossy(&out.stdout).into_owned());
+    }
+    assert!(tables[0].contains("iceoryx2 backend"), "{}", tables[0]);
+    // The second run started where the first left the arm, so its figures differ; both
+    // ran the whole trajectory.
+    assert!(tables[1].contains("2000 cycles"), "{}", tables[1]);
+    plant.signal(SIGINT);
+    let (status, _, stderr) = plant.finish();
+    assert!(status.success(), "{status}\n{stderr}");
+    assert!(stderr.contains("sessions=2"), "{stderr}");
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}
+
+#[test]
+fn a_second_controller_is_refused_while_the_first_runs_and_ctrl_c_stops_cleanly() {
+    let prefix = unique_prefix("second-controller");
+    // Lockstep for an hour of simulated time: still running when the test is done.
+    let mut first = Running::spawn(bins::controller().args([
+        "--backend",
+        "iceoryx2",
+        "--spawn-plant",
+        "--service-prefix",
+        &prefix,
+        "--duration-s",
+        "3600",
+    ]));
+    first.wait_for_line("drive connected", PATIENCE);
+    let out = bins::controller()
+        .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
+        .output()
+        .expect("second controller");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!(
+            "another controller is running on service prefix {prefix}"
+        )),
+        "{err}"
+    );
+    // Nor can a second drive answer in the first one's place.
+    let out = bins::plant_sim()
+        .args(["--service-prefix", &prefix])
+        .output()
+        .expect("second plant-sim");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!(
+            "another drive is running on service prefix {prefix}"
+        )),
+        "{err}"
+    );
+    // Ctrl-C: the drive is disabled, the table printed, the child stopped and reaped.
+    first.signal(SIGINT);
+    let (status, stdout, stderr) = first.finish();
+    assert!(status.success(), "{status}\n{stderr}");
+    assert!(stdout.contains("iceoryx2 backend"), "{stdout}");
+    assert!(stderr.contains("interrupted: drive disabled"), "{stderr}");
+    assert!(!stderr.contains("disabling command failed"), "{stderr}");
+    assert!(stderr.contains("plant-sim stopped"), "{stderr}");
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}
+
+#[test]
+fn a_killed_drive_is_peer_gone_and_a_restarted_one_serves_again() {
+    let prefix = unique_prefix("killed-drive");
+    let config = IpcConfig::new(&prefix);
+    let start_plant = || {
+        let mut p = Running::spawn(bins::plant_sim().args(["--service-prefix", &prefix]));
+        p.wait_for_line("serving", PATIENCE);
+        p
+    };
+    let plant = start_plant();
+    let mut end = ControllerEnd::open(&config, 1, Duration::from_secs(5), PATIENCE).expect("open");
+    end.wait_for_drive(|| true).expect("drive");
+    let mut seq = 0;
+    end.exchange(&DriveCommand::sync(seq, CommandMode::Torque, 1))
+        .expect("sync");
+    let command = |seq: u64| {
+        let mut c = DriveCommand::zeroed(seq, seq * 1_000_000, CommandMode::Torque, 1);
+        c.flags = FLAG_ENABLE;
+        c.value[0] = 1.0;
+        c
+    };
+    for _ in 0..100 {
+        seq += 1;
+        assert_eq!(
+            end.exchange(&command(seq)).expect("served").answers_seq,
+            seq
+        );
+    }
+    plant.signal(SIGKILL);
+    let (status, _, _) = plant.finish();
+    assert!(!status.success());
+    seq += 1;
+    let err = end.exchange(&command(seq)).expect_err("killed");
+    assert_eq!(err.kind, ErrorKind::PeerGone, "{err}");
+    // A restarted drive takes over the dead one's place.
+    let plant = start_plant();
+    end.wait_for_drive(|| true).expect("drive again");
+    let fb = end
+        .exchange(&DriveCommand::sync(seq, CommandMode::Torque, 1))
+        .expect("sync again");
+    assert_eq!(fb.fault, 0);
+    seq += 1;
+    assert_eq!(
+        end.exchange(&command(seq))
+            .expect("served again")
+            .answers_seq,
+        seq
+    );
+    drop(end);
+    plant.signal(SIGINT);
+    let (status, _, stderr) = plant.finish();
+    assert!(status.success(), "{status}\n{stderr}");
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}
+
+#[test]
+fn a_controller_without_its_drive_names_the_prefix() {
+    let prefix = unique_prefix("no-drive");
+    let out = bins::controller()
+        .args([
+            "--backend",
+            "iceoryx2",
+            "--service-prefix",
+            &prefix,
+            "--startup-timeout-s",
+            "0.5",
+        ])
+        .output()
+        .expect("controller");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!(
+            "no drive answered on service prefix {prefix} within 0.5 s: is plant-sim running \
+             with --service-prefix {prefix}?"
+        )),
+        "{err}"
+    );
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}
