@@ -504,3 +504,43 @@ fn the_watchdog_holds_the_safe_output_when_commands_stop() {
     let report = drive.stop();
     assert_eq!(report.watchdog_trips, 1);
 }
+
+#[test]
+fn a_service_made_with_room_for_more_publishers_is_refused() {
+    // `::iceoryx2`: this file has a module of that name (the conformance bodies).
+    use ::iceoryx2::prelude::*;
+    // A third process came first and created the command service with room for two
+    // publishers, to inject commands beside the controller's.
+    let config = IpcConfig::new(&unique_prefix("foreign-service"));
+    let mut ice = ::iceoryx2::config::Config::default();
+    ice.global.prefix = FileName::new(config.file_prefix().as_bytes()).expect("prefix");
+    let node = NodeBuilder::new()
+        .config(&ice)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .expect("node");
+    let service = node
+        .service_builder(&ServiceName::new(&config.command_service()).expect("name"))
+        .publish_subscribe::<DriveCommand>()
+        .max_publishers(2)
+        .max_subscribers(1)
+        .history_size(0)
+        .subscriber_max_buffer_size(4)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .create()
+        .expect("foreign service");
+    let s = Duration::from_secs(1);
+    let err = ControllerEnd::open(&config, 1, s, s).expect_err("refused");
+    assert!(
+        matches!(&err, IpcError::Incompatible { service, .. } if *service == config.command_service()),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("max_publishers 2"), "{err}");
+    let err = DeviceEnd::open(&config).expect_err("refused");
+    assert!(matches!(err, IpcError::Incompatible { .. }), "{err:?}");
+    drop((service, node));
+    // SAFETY: the only node of this private domain is gone.
+    let _ = unsafe { ::iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&ice) };
+    assert_eq!(shm_files(&config.file_prefix()), Vec::<String>::new());
+}
