@@ -235,11 +235,14 @@ where
         }
     }
 
+    /// The whole message, as a real receiver reads it (`black_box`: a ping-pong that
+    /// only looked at the sequence number would touch one cache line of shared memory
+    /// where the service, which validates and uses every field, touches two).
     fn receive(&self) -> In {
         let spin_end = Instant::now() + self.spin;
         loop {
             if let Some(s) = self.subscriber.receive().expect("receive") {
-                return *s.payload();
+                return std::hint::black_box(*s.payload());
             }
             if Instant::now() >= spin_end {
                 break;
@@ -249,7 +252,7 @@ where
         loop {
             let _ = self.listener.timed_wait(|_| {}, TIMEOUT);
             if let Some(s) = self.subscriber.receive().expect("receive") {
-                return *s.payload();
+                return std::hint::black_box(*s.payload());
             }
         }
     }
