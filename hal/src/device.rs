@@ -169,3 +169,80 @@ impl<D: DriveDevice> DeviceServer<D> {
         self.last_seq = None;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::FLAG_ENABLE;
+
+    /// Position integrates the output; counts are the position in thousandths.
+    #[derive(Debug, Default)]
+    struct Integrator(f64);
+
+    impl DriveDevice for Integrator {
+        fn axes(&self) -> usize {
+            1
+        }
+        fn mode(&self) -> CommandMode {
+            CommandMode::Torque
+        }
+        fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
+            self.0 += output[0] * dt_s;
+            false
+        }
+        fn sample(&mut self, counts: &mut [u32]) {
+            counts[0] = (self.0 * 1000.0).round() as i64 as u32;
+        }
+    }
+
+    fn enabled(seq: u64, u: f64) -> DriveCommand {
+        let mut c = DriveCommand::zeroed(seq, 0, CommandMode::Torque, 1);
+        c.flags = FLAG_ENABLE;
+        c.value[0] = u;
+        c
+    }
+
+    #[test]
+    fn a_tripped_watchdog_holds_the_safe_output_until_the_next_session() {
+        let mut s = DeviceServer::new(Integrator::default(), 0.001);
+        s.answer(
+            &DriveCommand::sync(0, CommandMode::Torque, 1),
+            Advance::Period,
+        );
+        let before = s.answer(&enabled(1, 1000.0), Advance::Period);
+        assert_eq!(before.counts[0], 1000);
+        // Real time passes without a command: the world moves on under zero output.
+        s.watchdog_expired(Some(0.5));
+        assert_eq!(s.device().0, 1.0, "zero output for the elapsed time");
+        let late = s.answer(&enabled(2, 1000.0), Advance::Period);
+        assert_ne!(late.fault & FAULT_WATCHDOG, 0);
+        assert_eq!(late.status, STATUS_SAFE_OUTPUT);
+        assert_eq!(late.counts[0], 1000, "a late command is not applied");
+        assert_eq!(late.stamp_ns, 1_000_000 + 500_000_000 + 1_000_000);
+        let fb = s.answer(
+            &DriveCommand::sync(0, CommandMode::Torque, 1),
+            Advance::Period,
+        );
+        assert_eq!(fb.fault, 0, "a new session clears the watchdog");
+        let fb = s.answer(&enabled(1, 1000.0), Advance::Period);
+        assert_eq!(fb.status, STATUS_ENABLED);
+        assert_eq!(fb.counts[0], 2000);
+    }
+
+    #[test]
+    fn in_lockstep_a_tripped_watchdog_does_not_move_time() {
+        let mut s = DeviceServer::new(Integrator::default(), 0.001);
+        s.answer(
+            &DriveCommand::sync(0, CommandMode::Torque, 1),
+            Advance::Period,
+        );
+        s.answer(&enabled(1, 1.0), Advance::Period);
+        s.watchdog_expired(None);
+        assert_ne!(s.fault() & FAULT_WATCHDOG, 0);
+        let fb = s.answer(
+            &DriveCommand::zeroed(2, 0, CommandMode::Torque, 1),
+            Advance::Period,
+        );
+        assert_eq!(fb.stamp_ns, 2_000_000, "only the commands' periods");
+    }
+}
