@@ -12,16 +12,17 @@
 //! created by whichever end comes first with the same settings; an end that finds a
 //! service with other settings refuses it. So while a controller runs, no other process
 //! can inject commands, and while a drive serves, no other process can answer in its
-//! place. iceoryx2's files are created mode 0600: only the same user can join at all.
-//! The prefix also becomes iceoryx2's file prefix, so pairs on different prefixes (and
-//! tests running in parallel) never see each other's nodes.
+//! place. iceoryx2 creates the channels' shared memory mode 0600: only the same user
+//! can join at all. The prefix also becomes iceoryx2's file prefix, so pairs on
+//! different prefixes (and tests running in parallel) never see each other's nodes.
 //!
 //! Waiting is spin-then-block: a receiver first polls the subscriber for
 //! [`IpcConfig::spin`] (the round trip is then that of shared memory, a few µs, when both
 //! sides are busy), then blocks on the event service's listener (the CPU is free; the
-//! wake-up across CPUs costs tens of µs). Neither end allocates on its per-message path;
-//! iceoryx2 0.10 itself allocates one small reference-counted block per sent sample
-//! (`Publisher::loan_uninit`, which `send_copy` uses too), measured by the benchmark.
+//! wake-up across CPUs costs tens to hundreds of µs). Our code allocates nothing on
+//! either end's per-message path; iceoryx2 0.10 itself allocates one small
+//! reference-counted block per sent sample (`Publisher::loan_uninit`, which `send_copy`
+//! uses too): one allocation and one free per message, `tests/ipc_alloc.rs`.
 //!
 //! - [`ControllerEnd`] implements [`DriveBackend`](crate::DriveBackend).
 //! - [`DeviceEnd`] is the library API of a drive process: receive a command, send
