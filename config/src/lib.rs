@@ -329,6 +329,34 @@ impl Source {
     }
 }
 
+/// What a command line selects: a preset file, or else an embedded preset by name, with
+/// `--set` overrides. Used by every binary so that they all read presets alike.
+pub fn load_selected(
+    file: Option<&Path>,
+    embedded: &str,
+    overrides: &[String],
+) -> Result<Preset, ConfigError> {
+    let source = match file {
+        Some(path) => Source::file(path)?,
+        None => Source::embedded(embedded).ok_or_else(|| ConfigError::Override {
+            arg: embedded.to_owned(),
+            message: format!(
+                "no such embedded preset (there are: {})",
+                EMBEDDED.map(|(n, _)| n).join(", ")
+            ),
+        })?,
+    };
+    load(&source, overrides)
+}
+
+/// A `key="value"` override with the value quoted as a TOML string.
+pub fn string_override(key: &str, value: &str) -> String {
+    format!(
+        "{key}=\"{}\"",
+        value.replace('\\', "\\\\").replace('"', "\\\"")
+    )
+}
+
 /// Parses, applies `key=value` overrides, and validates.
 pub fn load(source: &Source, overrides: &[String]) -> Result<Preset, ConfigError> {
     let raw = parse(source, overrides)?;

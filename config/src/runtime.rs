@@ -91,8 +91,25 @@ pub struct RuntimeParams {
 }
 
 impl RuntimeParams {
+    /// The real-time thread settings this table asks for.
+    pub fn rt_settings(&self) -> hal::rt::RtSettings {
+        hal::rt::RtSettings {
+            priority: self.priority,
+            cpu: self.cpu,
+            lock_memory: self.lock_memory,
+            timer_slack_ns: Some(self.timer_slack_ns),
+            prefault_stack_bytes: self.prefault_stack_bytes,
+            cpu_dma_latency_us: self.cpu_dma_latency_us,
+            allow_degraded: self.allow_degraded,
+        }
+    }
+
     pub fn service_prefix(&self) -> &str {
-        let end = self.service_prefix.iter().position(|&b| b == 0).unwrap_or(64);
+        let end = self
+            .service_prefix
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(64);
         core::str::from_utf8(&self.service_prefix[..end]).unwrap_or("")
     }
 }
@@ -107,45 +124,103 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
     let backend = match r.backend.as_str() {
         "in-process" => BackendKind::InProcess,
         "iceoryx2" => BackendKind::Iceoryx2,
-        o => return Err(fail("backend", format!("{o:?}"), "one of \"in-process\", \"iceoryx2\"")),
+        o => {
+            return Err(fail(
+                "backend",
+                format!("{o:?}"),
+                "one of \"in-process\", \"iceoryx2\"",
+            ));
+        }
     };
     let mode = match r.mode.as_str() {
         "lockstep" => Mode::Lockstep,
         "realtime" => Mode::Realtime,
-        o => return Err(fail("mode", format!("{o:?}"), "one of \"lockstep\", \"realtime\"")),
+        o => {
+            return Err(fail(
+                "mode",
+                format!("{o:?}"),
+                "one of \"lockstep\", \"realtime\"",
+            ));
+        }
     };
     let p = &r.service_prefix;
-    if p.is_empty() || p.len() > 48 || !p.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
-        return Err(fail("service_prefix", format!("{p:?}"), "1 to 48 characters of [A-Za-z0-9_-]"));
+    if p.is_empty()
+        || p.len() > 48
+        || !p
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+    {
+        return Err(fail(
+            "service_prefix",
+            format!("{p:?}"),
+            "1 to 48 characters of [A-Za-z0-9_-]",
+        ));
     }
-    if !(r.exchange_timeout_ms.is_finite() && r.exchange_timeout_ms > 0.0 && r.exchange_timeout_ms <= 60_000.0) {
-        return Err(fail("exchange_timeout_ms", r.exchange_timeout_ms.to_string(), "must be in (0, 60000]"));
+    if !(r.exchange_timeout_ms.is_finite()
+        && r.exchange_timeout_ms > 0.0
+        && r.exchange_timeout_ms <= 60_000.0)
+    {
+        return Err(fail(
+            "exchange_timeout_ms",
+            r.exchange_timeout_ms.to_string(),
+            "must be in (0, 60000]",
+        ));
     }
     if !(0..=99).contains(&r.priority) {
-        return Err(fail("priority", r.priority.to_string(), "must be 0 (no SCHED_FIFO) to 99"));
+        return Err(fail(
+            "priority",
+            r.priority.to_string(),
+            "must be 0 (no SCHED_FIFO) to 99",
+        ));
     }
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     if let Some(cpu) = r.cpu {
         if cpu >= 1024 {
-            return Err(fail("cpu", cpu.to_string(), &format!("must be a CPU number (this machine has {cpus})")));
+            return Err(fail(
+                "cpu",
+                cpu.to_string(),
+                &format!("must be a CPU number (this machine has {cpus})"),
+            ));
         }
     }
     if r.timer_slack_ns == 0 || r.timer_slack_ns > 1_000_000_000 {
-        return Err(fail("timer_slack_ns", r.timer_slack_ns.to_string(), "must be 1 to 1e9 ns"));
+        return Err(fail(
+            "timer_slack_ns",
+            r.timer_slack_ns.to_string(),
+            "must be 1 to 1e9 ns",
+        ));
     }
     if r.prefault_stack_kib > 8 * 1024 {
-        return Err(fail("prefault_stack_kib", r.prefault_stack_kib.to_string(), "must be 0 to 8192 KiB"));
+        return Err(fail(
+            "prefault_stack_kib",
+            r.prefault_stack_kib.to_string(),
+            "must be 0 to 8192 KiB",
+        ));
     }
     if !(-1..=1_000_000).contains(&r.cpu_dma_latency_us) {
-        return Err(fail("cpu_dma_latency_us", r.cpu_dma_latency_us.to_string(), "must be -1 (leave alone) or 0 to 1000000 µs"));
+        return Err(fail(
+            "cpu_dma_latency_us",
+            r.cpu_dma_latency_us.to_string(),
+            "must be -1 (leave alone) or 0 to 1000000 µs",
+        ));
     }
     let overrun = match r.overrun.as_str() {
         "skip" => Overrun::Skip,
         "stop" => Overrun::Stop,
-        o => return Err(fail("overrun", format!("{o:?}"), "one of \"skip\", \"stop\"")),
+        o => {
+            return Err(fail(
+                "overrun",
+                format!("{o:?}"),
+                "one of \"skip\", \"stop\"",
+            ));
+        }
     };
     if !(16..=1 << 24).contains(&r.record_queue) {
-        return Err(fail("record_queue", r.record_queue.to_string(), "must be 16 to 16777216 records"));
+        return Err(fail(
+            "record_queue",
+            r.record_queue.to_string(),
+            "must be 16 to 16777216 records",
+        ));
     }
     Ok(RuntimeParams {
         backend,

@@ -309,15 +309,21 @@ mod tests {
             .command[0];
         let mut p = params(LawKind::Tdc, 0.0);
         p.lowpass_cutoff_rad_s = Some(100.0); // λL = 0.1
-        let filtered = TdcLaw::new(&p, 1, [f64::INFINITY; MAX_AXES]).step(&r, &[0.0; MAX_AXES]).command[0];
-        assert!((filtered - plain * 0.1 / 1.1).abs() < 1e-12, "{filtered} vs {plain}");
+        let filtered = TdcLaw::new(&p, 1, [f64::INFINITY; MAX_AXES])
+            .step(&r, &[0.0; MAX_AXES])
+            .command[0];
+        assert!(
+            (filtered - plain * 0.1 / 1.1).abs() < 1e-12,
+            "{filtered} vs {plain}"
+        );
     }
 
     #[test]
     fn tdcsa_adds_the_saturated_switching_term_and_tdcge_the_estimate() {
         let mut r = Reference::default();
         r.pos[0] = 0.001;
-        let tdc = TdcLaw::new(&params(LawKind::Tdc, 0.0), 1, [f64::INFINITY; MAX_AXES]).step(&r, &[0.0; MAX_AXES]);
+        let tdc = TdcLaw::new(&params(LawKind::Tdc, 0.0), 1, [f64::INFINITY; MAX_AXES])
+            .step(&r, &[0.0; MAX_AXES]);
         let mut p = params(LawKind::Tdcsa, 0.0);
         p.joint[0].k_sa = 2.0;
         p.joint[0].phi = 1.0;
@@ -326,7 +332,8 @@ mod tests {
         let s = 20.0 * 0.001 + 100.0 * 0.001 * 0.001;
         assert!((sa.sliding[0] - s).abs() < 1e-15);
         assert!((sa.command[0] - tdc.command[0] - 2.0 * s).abs() < 1e-12);
-        let ge = TdcLaw::new(&params(LawKind::Tdcge, 50.0), 1, [f64::INFINITY; MAX_AXES]).step(&r, &[0.0; MAX_AXES]);
+        let ge = TdcLaw::new(&params(LawKind::Tdcge, 50.0), 1, [f64::INFINITY; MAX_AXES])
+            .step(&r, &[0.0; MAX_AXES]);
         assert!((ge.eps_hat[0] - 50.0 * s).abs() < 1e-12);
         // M̄ = 1: the command rises by M̄·ε̂.
         assert!((ge.command[0] - tdc.command[0] - 50.0 * s).abs() < 1e-12);

@@ -6,7 +6,6 @@
 //! - [`recorder`]: the lock-free, loss-counting cycle recorder and its writer thread;
 //! - [`report`]: the tracking table and the summary JSON;
 //! - [`runtime`]: the loop that owns time (lockstep or 1 kHz on an absolute clock);
-//! - [`rt`]: real-time thread set-up (SCHED_FIFO, mlockall, affinity) and preflight;
 //! - [`timing`]: allocation-free timing histograms.
 //!
 //! The crate sees only `hal` traits and the validated `config` parameters; which
@@ -17,8 +16,9 @@ pub mod cycle;
 pub mod law;
 pub mod recorder;
 pub mod report;
-pub mod rt;
 pub mod runtime;
+/// Real-time thread set-up lives in `hal` (a drive process needs it too).
+pub use hal::rt;
 pub mod timing;
 pub mod trajectory;
 

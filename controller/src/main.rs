@@ -14,7 +14,7 @@ use std::time::Duration;
 
 use clap::Parser;
 use config::runtime::{BackendKind, Mode, Overrun};
-use config::{ConfigError, Preset, Source};
+use config::{ConfigError, Preset};
 use controller::cycle::{Controller, TrackingStats};
 use controller::recorder::{Layout, Overflow, RecordSink, Recorder};
 use controller::report::{RecordingSummary, Summary};
@@ -89,13 +89,6 @@ enum AppError {
 }
 
 fn load(cli: &Cli) -> Result<Preset, ConfigError> {
-    let source = match &cli.config {
-        Some(path) => Source::file(path)?,
-        None => Source::embedded(&cli.preset).ok_or_else(|| ConfigError::Override {
-            arg: cli.preset.clone(),
-            message: "no such embedded preset".into(),
-        })?,
-    };
     let mut overrides = Vec::new();
     let quoted = [
         ("controller.law", &cli.law),
@@ -105,18 +98,14 @@ fn load(cli: &Cli) -> Result<Preset, ConfigError> {
     ];
     for (key, value) in quoted {
         if let Some(v) = value {
-            overrides.push(format!("{key}={}", toml_string(v)));
+            overrides.push(config::string_override(key, v));
         }
     }
     if let Some(d) = cli.duration_s {
         overrides.push(format!("controller.duration_s={d:?}"));
     }
     overrides.extend(cli.set.iter().cloned());
-    config::load(&source, &overrides)
-}
-
-fn toml_string(s: &str) -> String {
-    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+    config::load_selected(cli.config.as_deref(), &cli.preset, &overrides)
 }
 
 /// Opened on the loop thread that uses it: iceoryx2's ports are not `Send`.
@@ -301,34 +290,6 @@ struct LoopResult {
     stop_error: Option<hal::HalError>,
 }
 
-fn log_preflight(preflight: &rt::Preflight) {
-    for c in &preflight.checks {
-        if c.ok {
-            tracing::info!(setting = c.setting, got = %c.got, "preflight ok");
-        } else {
-            tracing::warn!(setting = c.setting, wanted = %c.wanted, got = %c.got, "PREFLIGHT FAILED: running degraded");
-        }
-    }
-    let s = &preflight.system;
-    tracing::info!(
-        preemption = %s.preemption,
-        rt_runtime_us = ?s.rt_runtime_us,
-        isolated_cpus = %s.isolated_cpus,
-        cpus = s.online_cpus,
-        "kernel"
-    );
-    if !s.preemption.starts_with("PREEMPT_RT") {
-        tracing::warn!("kernel is not PREEMPT_RT: expect occasional missed deadlines");
-    }
-    if s.rt_runtime_us.is_some_and(|r| r >= 0) {
-        tracing::warn!(
-            "RT throttling is on (sched_rt_runtime_us = {:?}): a runaway RT thread is cut off, \
-             and so may the loop be; set it to -1 on a dedicated controller",
-            s.rt_runtime_us
-        );
-    }
-}
-
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     let preset = load(cli)?;
     let backend_name = backend_name(preset.runtime.backend);
@@ -354,15 +315,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     let child = plant.as_ref().map(|p| Arc::clone(&p.child));
     let realtime = preset.runtime.mode == Mode::Realtime;
     let rt_settings = if realtime {
-        RtSettings {
-            priority: preset.runtime.priority,
-            cpu: preset.runtime.cpu,
-            lock_memory: preset.runtime.lock_memory,
-            timer_slack_ns: Some(preset.runtime.timer_slack_ns),
-            prefault_stack_bytes: preset.runtime.prefault_stack_bytes,
-            cpu_dma_latency_us: preset.runtime.cpu_dma_latency_us,
-            allow_degraded: preset.runtime.allow_degraded,
-        }
+        preset.runtime.rt_settings()
     } else {
         RtSettings::NONE
     };
@@ -466,7 +419,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
                 return Err(e.into());
             }
         };
-        log_preflight(&preflight);
+        rt::log_preflight(&preflight);
     }
     let result = loop_thread
         .join()

@@ -710,8 +710,8 @@ impl DeviceEnd {
 
     /// Serves `server` until `stop` is raised: every command is answered by
     /// [`DeviceServer::answer`], advancing one period per command (lockstep) or by the
-    /// real time since the previous command (real time; the first command after a
-    /// handshake advances one period). The watchdog runs while the last command enabled
+    /// real time between the controller's cycles, read from the command stamps (real
+    /// time; the first command after a handshake advances one period). The watchdog runs while the last command enabled
     /// the drive. Allocation-free per command.
     pub fn serve<D: DriveDevice>(
         &mut self,
@@ -741,6 +741,7 @@ impl DeviceEnd {
                     _ => None,
                 };
                 server.watchdog_expired(elapsed);
+                watch.watchdog_advanced_s += elapsed.unwrap_or(0.0);
                 if elapsed.is_some() {
                     // The world keeps the wall clock under the safe output.
                     watch.advanced_to = Some(now);
@@ -754,7 +755,21 @@ impl DeviceEnd {
             };
             let advance = match (settings.pacing, watch.advanced_to) {
                 (Pacing::Realtime, Some(t)) if !command.is_sync() => {
-                    Advance::Elapsed((now - t).as_secs_f64())
+                    // Sample on the controller's period grid: its stamps are its
+                    // absolute deadlines, so their difference is the real time between
+                    // two cycles without the jitter of message delivery (which would
+                    // read as acceleration noise in the law's differences). A drive with
+                    // synchronised sampling (distributed clocks) behaves so. Time the
+                    // watchdog already advanced is not advanced twice; a stamp that does
+                    // not increase falls back to the wall clock.
+                    let dt = match watch.last_stamp_ns {
+                        Some(last) if command.stamp_ns > last => {
+                            ((command.stamp_ns - last) as f64 * 1e-9 - watch.watchdog_advanced_s)
+                                .max(0.0)
+                        }
+                        _ => (now - t).as_secs_f64(),
+                    };
+                    Advance::Elapsed(dt)
                 }
                 _ => Advance::Period,
             };
@@ -766,10 +781,13 @@ impl DeviceEnd {
                 report.sessions += 1;
                 watch.advanced_to = None;
                 watch.armed = false;
+                watch.last_stamp_ns = None;
             } else {
                 watch.advanced_to = Some(now);
                 watch.armed = command.is_enabled();
+                watch.last_stamp_ns = Some(command.stamp_ns);
             }
+            watch.watchdog_advanced_s = 0.0;
         }
         Ok(report)
     }
@@ -783,6 +801,10 @@ struct Watch {
     last_command: Option<Instant>,
     armed: bool,
     advanced_to: Option<Instant>,
+    /// Stamp of the last command (controller's clock, ns).
+    last_stamp_ns: Option<u64>,
+    /// Time advanced under the watchdog since the last command, s.
+    watchdog_advanced_s: f64,
 }
 
 impl Watch {

@@ -11,7 +11,9 @@
 //!   every backend applies identically;
 //! - [`in_process`]: a backend with the device linked in, one period per exchange;
 //! - `ipc` (feature `iceoryx2`): both ends over iceoryx2 zero-copy shared memory:
-//!   `ControllerEnd` (a backend) and `DeviceEnd` (the library API of a drive process).
+//!   `ControllerEnd` (a backend) and `DeviceEnd` (the library API of a drive process);
+//! - [`rt`]: real-time thread set-up (SCHED_FIFO, mlockall, affinity, …) and the
+//!   preflight that checks it, for the controller's loop and a drive process alike.
 
 pub mod backend;
 pub mod device;
@@ -20,6 +22,7 @@ pub mod in_process;
 #[cfg(feature = "iceoryx2")]
 pub mod ipc;
 pub mod message;
+pub mod rt;
 
 pub use backend::{DriveBackend, ErrorKind, HalError};
 pub use device::{Advance, DeviceServer, DriveDevice};

@@ -18,8 +18,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use clap::Parser;
+use config::ConfigError;
 use config::runtime::Mode;
-use config::{ConfigError, Source};
 use hal::DeviceServer;
 use hal::ipc::{DeviceEnd, IpcConfig, IpcError, Pacing, ServeSettings};
 use plant_sim::SimPlant;
@@ -69,33 +69,24 @@ enum AppError {
     Ipc(#[from] IpcError),
     #[error("serving stopped: {0}")]
     Serve(hal::HalError),
+    #[error(transparent)]
+    Rt(#[from] hal::rt::RtError),
     #[error("cannot install the Ctrl-C handler: {0}")]
     Signal(#[from] ctrlc::Error),
 }
 
-fn toml_string(s: &str) -> String {
-    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
-}
-
 fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
-    let source = match &cli.config {
-        Some(path) => Source::file(path)?,
-        None => Source::embedded(&cli.preset).ok_or_else(|| ConfigError::Override {
-            arg: cli.preset.clone(),
-            message: "no such embedded preset".into(),
-        })?,
-    };
     let mut overrides = Vec::new();
     for (key, value) in [
         ("runtime.mode", &cli.mode),
         ("runtime.service_prefix", &cli.service_prefix),
     ] {
         if let Some(v) = value {
-            overrides.push(format!("{key}={}", toml_string(v)));
+            overrides.push(config::string_override(key, v));
         }
     }
     overrides.extend(cli.set.iter().cloned());
-    let preset = config::load(&source, &overrides)?;
+    let preset = config::load_selected(cli.config.as_deref(), &cli.preset, &overrides)?;
 
     let realtime = preset.runtime.mode == Mode::Realtime;
     let watchdog = match cli.watchdog_ms {
@@ -115,6 +106,15 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
         spin: Duration::from_micros(cli.spin_us),
     };
     let mut end = DeviceEnd::open(&ipc)?;
+    // In real time the drive side needs the same scheduling as the controller's loop:
+    // this thread serves, so it gets the preset's [runtime] settings, checked.
+    let _rt_guard = if realtime {
+        let (preflight, guard) = hal::rt::apply(&preset.runtime.rt_settings())?;
+        hal::rt::log_preflight(&preflight);
+        Some(guard)
+    } else {
+        None
+    };
     let pacing = if realtime {
         Pacing::Realtime
     } else {

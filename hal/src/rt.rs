@@ -105,12 +105,16 @@ pub fn apply(s: &RtSettings) -> Result<(Preflight, RtGuard), RtError> {
 
     if let Some(us) = s.cpu_dma_latency_us {
         use std::io::{Read, Write};
-        let opened = std::fs::OpenOptions::new().read(true).write(true).open("/dev/cpu_dma_latency");
+        let opened = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open("/dev/cpu_dma_latency");
         let (ok, got) = match opened {
             Ok(mut f) => match f.write_all(&us.to_ne_bytes()) {
                 Ok(()) => {
                     let mut now = [0u8; 4];
-                    let read = std::fs::File::open("/dev/cpu_dma_latency").and_then(|mut r| r.read_exact(&mut now));
+                    let read = std::fs::File::open("/dev/cpu_dma_latency")
+                        .and_then(|mut r| r.read_exact(&mut now));
                     let now = i32::from_ne_bytes(now);
                     guard._dma_latency = Some(f);
                     (read.is_ok() && now <= us, format!("{now} µs"))
@@ -119,7 +123,12 @@ pub fn apply(s: &RtSettings) -> Result<(Preflight, RtGuard), RtError> {
             },
             Err(e) => (false, e.to_string()),
         };
-        checks.push(Check { setting: "cpu_dma_latency", wanted: format!("{us} µs"), got, ok });
+        checks.push(Check {
+            setting: "cpu_dma_latency",
+            wanted: format!("{us} µs"),
+            got,
+            ok,
+        });
     }
 
     if s.lock_memory {
@@ -312,5 +321,35 @@ pub fn system() -> SystemInfo {
             })
             .unwrap_or_else(|_| "unknown".into()),
         online_cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+    }
+}
+
+/// Logs a preflight for people: every check, and what the kernel offers. Call it from
+/// a thread other than the loop's.
+pub fn log_preflight(preflight: &Preflight) {
+    for c in &preflight.checks {
+        if c.ok {
+            tracing::info!(setting = c.setting, got = %c.got, "preflight ok");
+        } else {
+            tracing::warn!(setting = c.setting, wanted = %c.wanted, got = %c.got, "PREFLIGHT FAILED: running degraded");
+        }
+    }
+    let s = &preflight.system;
+    tracing::info!(
+        preemption = %s.preemption,
+        rt_runtime_us = ?s.rt_runtime_us,
+        isolated_cpus = %s.isolated_cpus,
+        cpus = s.online_cpus,
+        "kernel"
+    );
+    if !s.preemption.starts_with("PREEMPT_RT") {
+        tracing::warn!("kernel is not PREEMPT_RT: expect occasional missed deadlines");
+    }
+    if s.rt_runtime_us.is_some_and(|r| r >= 0) {
+        tracing::warn!(
+            "RT throttling is on (sched_rt_runtime_us = {:?}): a runaway RT thread is cut off, \
+             and so may the loop be; set it to -1 on a dedicated controller",
+            s.rt_runtime_us
+        );
     }
 }
