@@ -895,6 +895,41 @@ mod tests {
     }
 
     #[test]
+    fn realtime_serving_advances_by_the_command_stamps_not_by_message_arrival() {
+        // Commands stamped 1 ms apart but sent at irregular wall-clock intervals: the
+        // device must integrate exactly 1 ms per command, as a drive sampling on the
+        // controller's period grid would.
+        let config = prefix("stamps");
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let cfg = config.clone();
+        let drive = std::thread::spawn(move || {
+            let mut end = DeviceEnd::open(&cfg).expect("drive end");
+            let mut server = DeviceServer::new(Integrator::default(), 0.001);
+            let settings = ServeSettings::new(Pacing::Realtime, None);
+            end.serve(&mut server, &settings, &flag).expect("serve");
+            server.device().0
+        });
+        let s = Duration::from_secs(5);
+        let mut ctl = ControllerEnd::open(&config, 1, s, s).expect("controller end");
+        ctl.wait_for_drive(|| true).expect("drive present");
+        ctl.exchange(&DriveCommand::sync(0, CommandMode::Torque, 1))
+            .expect("sync");
+        for seq in 1..=40u64 {
+            // 0, 0.5, 1, …, 3 ms between sends.
+            std::thread::sleep(Duration::from_micros((seq % 7) * 500));
+            let mut c = DriveCommand::zeroed(seq, (seq - 1) * 1_000_000, CommandMode::Torque, 1);
+            c.flags = FLAG_ENABLE;
+            c.value[0] = 1.0;
+            let fb = ctl.exchange(&c).expect("exchange");
+            assert_eq!(fb.counts[0], seq as u32, "after {seq} commands");
+        }
+        stop.store(true, Ordering::Relaxed);
+        let integral = drive.join().expect("drive thread");
+        assert!((integral - 0.040).abs() < 1e-12, "{integral}");
+    }
+
+    #[test]
     fn a_missing_drive_is_named_with_the_prefix() {
         let config = prefix("missing");
         let ctl = ControllerEnd::open(
