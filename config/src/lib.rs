@@ -419,18 +419,19 @@ pub fn apply_override(root: &mut toml::Value, arg: &str) -> Result<(), ConfigErr
         walked.push_str(part);
         // A missing table is created (the schema check that follows refuses any table
         // or key the preset cannot have, naming it); a missing array element is not.
-        if let toml::Value::Table(t) = node {
-            if !t.contains_key(part.as_str()) && part.parse::<usize>().is_err() {
-                t.insert(part.clone(), toml::Value::Table(toml::Table::new()));
-            }
+        if let toml::Value::Table(t) = node
+            && !t.contains_key(part.as_str())
+            && part.parse::<usize>().is_err()
+        {
+            t.insert(part.clone(), toml::Value::Table(toml::Table::new()));
         }
-        if let (toml::Value::Array(a), Ok(i)) = (&*node, part.parse::<usize>()) {
-            if i >= a.len() {
-                return Err(err(format!(
-                    "`{walked}`: index {i} out of range (0..{})",
-                    a.len()
-                )));
-            }
+        if let (toml::Value::Array(a), Ok(i)) = (&*node, part.parse::<usize>())
+            && i >= a.len()
+        {
+            return Err(err(format!(
+                "`{walked}`: index {i} out of range (0..{})",
+                a.len()
+            )));
         }
         node = step(node, part)
             .ok_or_else(|| err(format!("`{walked}` does not exist in the preset")))?;

@@ -174,14 +174,14 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
         ));
     }
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if let Some(cpu) = r.cpu {
-        if cpu >= 1024 {
-            return Err(fail(
-                "cpu",
-                cpu.to_string(),
-                &format!("must be a CPU number (this machine has {cpus})"),
-            ));
-        }
+    if let Some(cpu) = r.cpu
+        && cpu >= 1024
+    {
+        return Err(fail(
+            "cpu",
+            cpu.to_string(),
+            &format!("must be a CPU number (this machine has {cpus})"),
+        ));
     }
     if r.timer_slack_ns == 0 || r.timer_slack_ns > 1_000_000_000 {
         return Err(fail(

@@ -239,14 +239,14 @@ pub fn apply(s: &RtSettings) -> Result<(Preflight, RtGuard), RtError> {
         checks,
         system: system(),
     };
-    if !s.allow_degraded {
-        if let Some(c) = preflight.failures().next() {
-            return Err(RtError {
-                setting: c.setting,
-                wanted: c.wanted.clone(),
-                got: c.got.clone(),
-            });
-        }
+    if !s.allow_degraded
+        && let Some(c) = preflight.failures().next()
+    {
+        return Err(RtError {
+            setting: c.setting,
+            wanted: c.wanted.clone(),
+            got: c.got.clone(),
+        });
     }
     Ok((preflight, guard))
 }
