@@ -5,7 +5,8 @@
 # cyclictest measures what the operating system gives a thread that does nothing; the
 # difference is what the service adds.
 #
-# usage: scripts/bench-rt.sh [DURATION_S=60] [CPU=1] [PRIORITY=80]
+# usage: scripts/bench-rt.sh [DURATION_S=60] [CPU=1] [PRIORITY=80] [CONTROLLER ARGS...]
+#   e.g. scripts/bench-rt.sh 60 none 80 --backend iceoryx2 --spawn-plant
 # Needs root (SCHED_FIFO, mlockall) and cyclictest (apt-get install rt-tests).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,12 +21,18 @@ if ! command -v cyclictest >/dev/null; then
 fi
 cargo build --release -p controller
 
-cyclictest -m -p "$prio" -i 1000 -t 1 -a "$cpu" -D "$duration" -h 5000 -q \
+# CPU "none": no pinning (with --spawn-plant a pinned plant-sim would share the
+# controller's CPU at the same priority, and the two would wait out each other's spin).
+pin_ct=(); pin_ctl=()
+if [ "$cpu" != none ]; then
+    pin_ct=(-a "$cpu"); pin_ctl=(--set runtime.cpu="$cpu")
+fi
+cyclictest -m -p "$prio" -i 1000 -t 1 "${pin_ct[@]}" -D "$duration" -h 5000 -q \
     > "$out/cyclictest.txt" &
 ct=$!
 ./target/release/controller --mode realtime --duration-s "$duration" \
-    --set runtime.priority="$prio" --set runtime.cpu="$cpu" \
-    --summary-json "$out/controller.json" > "$out/controller.txt"
+    --set runtime.priority="$prio" "${pin_ctl[@]}" \
+    --summary-json "$out/controller.json" "${@:4}" > "$out/controller.txt"
 wait "$ct"
 
 python3 - "$out/cyclictest.txt" "$out/controller.json" <<'PY'

@@ -170,3 +170,32 @@ fn the_same_seed_gives_a_bit_identical_run() {
     ));
     assert!(a != c, "the seed must matter when there is noise");
 }
+
+#[test]
+fn regression_an_overrun_skip_does_not_kick_the_command() {
+    // A real-time overrun skips periods: the reference jumps ahead, the drive holds the
+    // last output through the gap, and the first sample after it is stale. Differencing
+    // across that gap once drove the pendulum's command from −10 N·m to the 100 N·m
+    // limit and back. Now the law holds its estimates until fresh samples exist.
+    let p = preset("pendulum", &[]);
+    let mut ctl = tdc_tests::in_process(&p);
+    ctl.start().expect("handshake");
+    let mut before = 0.0f64;
+    let mut after = 0.0f64;
+    for k in 0..3000 {
+        if k == 1764 {
+            ctl.skip_periods(3);
+        }
+        let r = ctl.cycle(&controller::NoClock).expect("cycle");
+        if (1500..1764).contains(&k) {
+            before = before.max(r.command[0].abs());
+        }
+        if (1764..2000).contains(&k) {
+            after = after.max(r.command[0].abs());
+        }
+    }
+    assert!(
+        after < 2.0 * before,
+        "after the skip the command peaks at {after} N·m (before: {before})"
+    );
+}

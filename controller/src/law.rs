@@ -55,6 +55,9 @@ struct JointState {
     command: f64,
     /// ∫e dt.
     integral: f64,
+    /// Last velocity estimate and last time-delay estimate of H, held across a gap.
+    velocity: f64,
+    tde: f64,
 }
 
 /// TDC, TDCSA or TDCGE for up to [`MAX_AXES`] joints with diagonal gains.
@@ -67,7 +70,12 @@ pub struct TdcLaw {
     gains: [JointGains; MAX_AXES],
     limit: [f64; MAX_AXES],
     state: [JointState; MAX_AXES],
-    primed: bool,
+    /// The next step starts from rest: θ(k−1) = θ(k−2) = θ(k) is then the truth.
+    start_at_rest: bool,
+    /// Fresh sample spacings since a gap (saturates at 2): velocity needs one, the
+    /// delayed acceleration two; until then the last estimates are held. Negative right
+    /// after a gap: see [`TdcLaw::resync`].
+    fresh: i8,
 }
 
 impl TdcLaw {
@@ -88,7 +96,8 @@ impl TdcLaw {
             gains: params.joint,
             limit,
             state: [JointState::default(); MAX_AXES],
-            primed: false,
+            start_at_rest: true,
+            fresh: 2,
         }
     }
 
@@ -105,14 +114,23 @@ impl TdcLaw {
                 ..JointState::default()
             };
         }
-        self.primed = false;
+        self.start_at_rest = true;
+        self.fresh = 2;
     }
 
-    /// Restarts numerical differentiation from the next measurement, keeping the last
-    /// applied command and the integral: after a gap in the sampling (skipped periods)
-    /// differences over the gap would read as a huge acceleration.
+    /// Restarts numerical differentiation after a gap in the sampling (skipped periods),
+    /// keeping the last applied command and the integral: differences across the gap
+    /// would read as a huge velocity and acceleration. The joint is moving, so unlike a
+    /// start from rest nothing is assumed of it: the last velocity estimate is held for
+    /// one step and the last time-delay estimate of H for two, until fresh samples give
+    /// new ones.
+    ///
+    /// The first step after the gap still sees the sample taken before it (the drive
+    /// answered the last command before the overrun), so the gap in the samples lies
+    /// between that step and the next: differences resume only from the second step on.
     pub fn resync(&mut self) {
-        self.primed = false;
+        self.start_at_rest = false;
+        self.fresh = -1;
     }
 
     /// One control step from the reference at time k and the measured positions θ(k).
@@ -123,11 +141,16 @@ impl TdcLaw {
             let g = &self.gains[i];
             let st = &mut self.state[i];
             let theta = position[i];
-            if !self.primed {
+            if self.start_at_rest {
                 st.past = [theta, theta];
             }
-            let velocity = (theta - st.past[0]) / l;
+            let velocity = if self.fresh >= 1 {
+                (theta - st.past[0]) / l
+            } else {
+                st.velocity
+            };
             let accel_prev = (theta - 2.0 * st.past[0] + st.past[1]) / (l * l);
+            let have_accel = self.fresh >= 2;
             let e = reference.pos[i] - theta;
             let e_dot = reference.vel[i] - velocity;
             st.integral += e * l;
@@ -138,8 +161,16 @@ impl TdcLaw {
                 eps_hat = g.k_ge * sliding;
                 v += eps_hat;
             }
-            let tde = st.command - g.mbar * accel_prev;
-            let mut tau = st.command + self.lowpass * g.mbar * (v - accel_prev);
+            let (tde, mut tau) = if have_accel {
+                let tde = st.command - g.mbar * accel_prev;
+                (tde, st.command + self.lowpass * g.mbar * (v - accel_prev))
+            } else {
+                // τ = Ĥ + M̄·v with the held Ĥ, through the same low-pass.
+                (
+                    st.tde,
+                    st.command + self.lowpass * (st.tde + g.mbar * v - st.command),
+                )
+            };
             if self.kind == LawKind::Tdcsa {
                 tau += g.k_sa * sat(sliding, g.phi);
             }
@@ -150,6 +181,8 @@ impl TdcLaw {
             }
             st.command = applied;
             st.past = [theta, st.past[0]];
+            st.velocity = velocity;
+            st.tde = tde;
             out.command[i] = applied;
             out.error[i] = e;
             out.velocity[i] = velocity;
@@ -157,7 +190,8 @@ impl TdcLaw {
             out.eps_hat[i] = eps_hat;
             out.sliding[i] = sliding;
         }
-        self.primed = true;
+        self.start_at_rest = false;
+        self.fresh = self.fresh.saturating_add(1).min(2);
         out
     }
 }
@@ -337,5 +371,56 @@ mod tests {
         assert!((ge.eps_hat[0] - 50.0 * s).abs() < 1e-12);
         // M̄ = 1: the command rises by M̄·ε̂.
         assert!((ge.command[0] - tdc.command[0] - 50.0 * s).abs() < 1e-12);
+    }
+
+    #[test]
+    fn after_a_gap_the_law_holds_its_estimates_instead_of_differencing_across_it() {
+        // A unit inertia tracking a sine under a constant load; then 20 periods pass
+        // unsampled (an overrun skipped), the load still acting on the held command.
+        let run = |resync: bool| {
+            let l = 1e-3;
+            let mut law = TdcLaw::new(&params(LawKind::Tdc, 0.0), 1, [f64::INFINITY; MAX_AXES]);
+            let mut plant = Ideal { x: 0.0, v: 0.0 };
+            let load = 3.0;
+            let mut k = 0u64;
+            let mut peak_after = 0.0f64;
+            let mut tau = 0.0;
+            let reference = |k: u64| {
+                let t = k as f64 * l;
+                let mut r = Reference::default();
+                r.pos[0] = 0.1 * (2.0 * t).sin();
+                r.vel[0] = 0.2 * (2.0 * t).cos();
+                r.acc[0] = -0.4 * (2.0 * t).sin();
+                r
+            };
+            for step in 0..1500 {
+                if step == 1000 {
+                    for _ in 0..20 {
+                        plant.step(tau, load, l);
+                    }
+                    k += 20;
+                    if resync {
+                        law.resync();
+                    }
+                }
+                tau = law
+                    .step(&reference(k), &[plant.x, 0.0, 0.0, 0.0, 0.0, 0.0])
+                    .command[0];
+                if step >= 1000 {
+                    peak_after = peak_after.max(tau.abs());
+                }
+                plant.step(tau, load, l);
+                k += 1;
+            }
+            peak_after
+        };
+        // Holding a load of 3 needs about 3; a sine of 0.1 rad at 2 rad/s adds 0.4.
+        let with = run(true);
+        let without = run(false);
+        assert!(with < 10.0, "with resync the command peaks at {with}");
+        assert!(
+            without > 10.0 * with,
+            "differencing across the gap should kick: {without}"
+        );
     }
 }

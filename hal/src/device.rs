@@ -46,6 +46,8 @@ pub struct DeviceServer<D> {
     last_seq: Option<u64>,
     fault: u32,
     served: u64,
+    /// The output applied over the last period: a drive holds it until the next command.
+    held: [f64; MAX_AXES],
 }
 
 impl<D: DriveDevice> DeviceServer<D> {
@@ -58,6 +60,7 @@ impl<D: DriveDevice> DeviceServer<D> {
             last_seq: None,
             fault: 0,
             served: 0,
+            held: [0.0; MAX_AXES],
         }
     }
 
@@ -89,6 +92,7 @@ impl<D: DriveDevice> DeviceServer<D> {
             // A new session: a (re)started controller begins its own sequence.
             self.last_seq = None;
             self.fault = 0;
+            self.held = [0.0; MAX_AXES];
         }
         let in_order = self.last_seq.is_none_or(|last| command.seq > last);
         if !valid {
@@ -114,9 +118,21 @@ impl<D: DriveDevice> DeviceServer<D> {
             } else {
                 &zero[..axes]
             };
-            if self.device.advance(output, dt) {
+            // A command that comes more than a period after the previous one (the
+            // controller overran and skipped periods) finds the drive still holding the
+            // previous output; the new one acts from now, for one period.
+            let limited = if dt > 1.5 * self.period_s {
+                let held = self.held;
+                self.device.advance(&held[..axes], dt - self.period_s)
+                    | self.device.advance(output, self.period_s)
+            } else {
+                self.device.advance(output, dt)
+            };
+            if limited {
                 self.fault |= FAULT_LIMITED;
             }
+            self.held = [0.0; MAX_AXES];
+            self.held[..axes].copy_from_slice(output);
             self.time_ns += match advance {
                 Advance::Period => self.period_ns,
                 Advance::Elapsed(dt) => (dt * 1e9).round() as u64,
@@ -146,6 +162,7 @@ impl<D: DriveDevice> DeviceServer<D> {
     /// time passes only with commands.
     pub fn watchdog_expired(&mut self, elapsed_s: Option<f64>) {
         self.fault |= FAULT_WATCHDOG;
+        self.held = [0.0; MAX_AXES];
         if let Some(dt) = elapsed_s {
             let zero = [0.0; MAX_AXES];
             let axes = self.device.axes();
@@ -244,5 +261,46 @@ mod tests {
             Advance::Period,
         );
         assert_eq!(fb.stamp_ns, 2_000_000, "only the commands' periods");
+    }
+
+    #[test]
+    fn after_a_gap_the_previous_output_is_held_and_the_new_one_acts_for_one_period() {
+        /// Records (output, dt) of every advance.
+        #[derive(Debug, Default)]
+        struct Log(Vec<(f64, f64)>);
+        impl DriveDevice for Log {
+            fn axes(&self) -> usize {
+                1
+            }
+            fn mode(&self) -> CommandMode {
+                CommandMode::Torque
+            }
+            fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
+                self.0.push((output[0], dt_s));
+                false
+            }
+            fn sample(&mut self, _: &mut [u32]) {}
+        }
+        let mut server = DeviceServer::new(Log::default(), 0.001);
+        server.answer(
+            &DriveCommand::sync(0, CommandMode::Torque, 1),
+            Advance::Period,
+        );
+        let cmd = |seq: u64, v: f64| {
+            let mut c = DriveCommand::zeroed(seq, 0, CommandMode::Torque, 1);
+            c.flags = FLAG_ENABLE;
+            c.value[0] = v;
+            c
+        };
+        server.answer(&cmd(1, 2.0), Advance::Period);
+        server.answer(&cmd(2, 5.0), Advance::Elapsed(0.004));
+        server.answer(&cmd(3, 7.0), Advance::Elapsed(0.001));
+        let log = &server.device().0;
+        assert_eq!(log.len(), 4);
+        assert_eq!(log[0], (2.0, 0.001));
+        assert_eq!(log[1].0, 2.0, "the previous output is held through the gap");
+        assert!((log[1].1 - 0.003).abs() < 1e-12);
+        assert_eq!(log[2], (5.0, 0.001));
+        assert_eq!(log[3], (7.0, 0.001));
     }
 }
