@@ -2,63 +2,19 @@
 //! over many cycles of the law and the in-process exchange, and over thousands of
 //! real-time cycles with the recorder on.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::atomic::AtomicBool;
 
 use controller::NoClock;
 use controller::recorder::{Layout as RecLayout, Overflow, Recorder};
 use controller::runtime::{self, Ending, OverrunPolicy, Pacing};
 use controller::timing::TimingStats;
+use tdc_tests::counting::{Counting, count};
 use tdc_tests::{in_process, preset};
-
-struct Counting;
-
-thread_local! {
-    /// Counting is per thread: tests run in parallel, and only the armed thread's own
-    /// allocations are its business.
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if ARMED.with(Cell::get) {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator; the counter has no effect on allocation.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Counts allocations (and frees) made by this thread inside `f`.
-fn count<R>(f: impl FnOnce() -> R) -> (u64, R) {
-    let before = ALLOCATIONS.with(Cell::get);
-    ARMED.with(|a| a.set(true));
-    let r = f();
-    ARMED.with(|a| a.set(false));
-    (ALLOCATIONS.with(Cell::get) - before, r)
-}
+
 
 #[test]
 fn the_counter_sees_an_allocation() {

@@ -4,8 +4,6 @@
 //! sample), measured here on a bare publisher as the yardstick. A per-thread counting
 //! allocator, armed on each end's own thread.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -13,53 +11,13 @@ use hal::ipc::{Pacing, ServeSettings};
 use hal::message::FLAG_ENABLE;
 use hal::{CommandMode, DriveBackend, DriveCommand, DriveDevice};
 use iceoryx2::prelude::*;
+use tdc_tests::counting::{self, Counting, count};
 use tdc_tests::rig::{DriveThread, Integrator, IpcRig, Rig, unique_prefix};
 
-struct Counting;
 
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static CALLS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if ARMED.with(Cell::get) {
-        CALLS.with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator; the counter has no effect on allocation.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-/// Heap calls (allocations and frees) made by this thread inside `f`.
-fn count<R>(f: impl FnOnce() -> R) -> (u64, R) {
-    let before = CALLS.with(Cell::get);
-    ARMED.with(|a| a.set(true));
-    let r = f();
-    ARMED.with(|a| a.set(false));
-    (CALLS.with(Cell::get) - before, r)
-}
 
 const WARMUP: u64 = 1_000;
 const N: u64 = 5_000;
@@ -157,12 +115,11 @@ impl DriveDevice for Counted {
     fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
         self.advances += 1;
         if self.advances == self.from {
-            CALLS.with(|n| n.set(0));
-            ARMED.with(|a| a.set(true));
+            counting::arm();
         }
         if self.advances == self.to {
-            ARMED.with(|a| a.set(false));
-            self.calls.store(CALLS.with(Cell::get), Ordering::Relaxed);
+            let (allocs, frees) = counting::disarm();
+            self.calls.store(allocs + frees, Ordering::Relaxed);
         }
         self.inner.advance(output, dt_s)
     }

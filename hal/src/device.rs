@@ -188,13 +188,14 @@ impl<D: DriveDevice> DeviceServer<D> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::message::FLAG_ENABLE;
 
-    /// Position integrates the output; counts are the position in thousandths.
+    /// Position integrates the output; counts are the position in thousandths. The test
+    /// device of this crate's unit tests (the ipc tests use it too).
     #[derive(Debug, Default)]
-    struct Integrator(f64);
+    pub(crate) struct Integrator(pub(crate) f64);
 
     impl DriveDevice for Integrator {
         fn axes(&self) -> usize {

@@ -822,25 +822,7 @@ mod tests {
     use crate::message::{CommandMode, FLAG_ENABLE, STATUS_ENABLED};
     use std::sync::Arc;
 
-    /// Counts follow the integral of the output, in thousandths.
-    #[derive(Debug, Default)]
-    struct Integrator(f64);
-
-    impl DriveDevice for Integrator {
-        fn axes(&self) -> usize {
-            1
-        }
-        fn mode(&self) -> CommandMode {
-            CommandMode::Torque
-        }
-        fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
-            self.0 += output[0] * dt_s;
-            false
-        }
-        fn sample(&mut self, counts: &mut [u32]) {
-            counts[0] = (self.0 * 1000.0).round() as i64 as u32;
-        }
-    }
+    use crate::device::tests::Integrator;
 
     fn prefix(name: &str) -> IpcConfig {
         IpcConfig::new(&format!("haltest-{name}-{}", std::process::id()))

@@ -21,8 +21,6 @@
 
 #![allow(clippy::print_stdout)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -37,62 +35,11 @@ use hal::{CommandMode, DeviceServer, DriveBackend, DriveCommand, DriveDevice, Dr
 use iceoryx2::prelude::*;
 use plant_sim::SimPlant;
 use tdc_tests::rig::Integrator;
+use tdc_tests::counting::{Counting, arm, disarm};
 use tdc_tests::{bins, preset};
-
-// ---------------------------------------------------------------------------------------
-// Allocation counting, per thread
-// ---------------------------------------------------------------------------------------
-
-struct Counting;
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-    static FREES: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; counting has no effect on allocation.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.with(Cell::get) {
-            ALLOCS.with(|n| n.set(n.get() + 1));
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if ARMED.with(Cell::get) {
-            FREES.with(|n| n.set(n.get() + 1));
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.with(Cell::get) {
-            ALLOCS.with(|n| n.set(n.get() + 1));
-            FREES.with(|n| n.set(n.get() + 1));
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-fn arm() {
-    ALLOCS.with(|n| n.set(0));
-    FREES.with(|n| n.set(0));
-    ARMED.with(|a| a.set(true));
-}
-
-/// (allocations, frees) since `arm`.
-fn disarm() -> (u64, u64) {
-    ARMED.with(|a| a.set(false));
-    (ALLOCS.with(Cell::get), FREES.with(Cell::get))
-}
 
 // ---------------------------------------------------------------------------------------
 // Settings

@@ -3,6 +3,8 @@
 pub mod bins;
 pub mod rig;
 
+pub mod counting;
+
 use config::{Preset, Source};
 use controller::cycle::{Controller, CycleRecord, NoClock, TrackingStats};
 use hal::InProcess;
