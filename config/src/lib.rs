@@ -10,6 +10,7 @@
 //! `--set key=value` overrides ([`apply_override`]) edit the TOML tree before stage one,
 //! so an override is validated exactly like the file.
 
+pub mod cli;
 pub mod raw;
 pub mod runtime;
 mod validate;

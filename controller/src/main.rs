@@ -28,12 +28,8 @@ use plant_sim::SimPlant;
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
-    /// Preset file (TOML). Without it, the embedded preset named by --preset.
-    #[arg(long, value_name = "PATH")]
-    config: Option<PathBuf>,
-    /// Embedded preset to use when --config is not given.
-    #[arg(long, default_value = "pendulum", value_parser = embedded_names())]
-    preset: String,
+    #[command(flatten)]
+    preset: config::cli::PresetArgs,
     /// Control law (overrides controller.law).
     #[arg(long, value_parser = ["tdc", "tdcsa", "tdcge"])]
     law: Option<String>,
@@ -43,19 +39,10 @@ struct Cli {
     /// Drive backend (overrides runtime.backend).
     #[arg(long, value_parser = ["in-process", "iceoryx2"])]
     backend: Option<String>,
-    /// Timing mode (overrides runtime.mode).
-    #[arg(long, value_parser = ["lockstep", "realtime"])]
-    mode: Option<String>,
-    /// Prefix of the shared-memory service names (overrides runtime.service_prefix).
-    #[arg(long, value_name = "PREFIX")]
-    service_prefix: Option<String>,
-    /// Override any preset key, validated like the file: --set controller.joint.0.mbar=0.5
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
     /// Write the summary as JSON.
     #[arg(long, value_name = "PATH")]
     summary_json: Option<PathBuf>,
-    /// Record every cycle (CSV).
+    /// Record every cycle: CSV, or MCAP if PATH ends in .mcap.
     #[arg(long, value_name = "PATH")]
     record: Option<PathBuf>,
     /// Start plant-sim as a child process on the same preset, --set overrides, service
@@ -68,10 +55,6 @@ struct Cli {
     /// How long to wait for the drive to come up and answer the handshake (iceoryx2).
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     startup_timeout_s: f64,
-}
-
-fn embedded_names() -> clap::builder::PossibleValuesParser {
-    clap::builder::PossibleValuesParser::new(config::EMBEDDED.map(|(n, _)| n))
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -90,13 +73,10 @@ enum AppError {
 
 fn load(cli: &Cli) -> Result<Preset, ConfigError> {
     let mut overrides = Vec::new();
-    let quoted = [
+    for (key, value) in [
         ("controller.law", &cli.law),
         ("runtime.backend", &cli.backend),
-        ("runtime.mode", &cli.mode),
-        ("runtime.service_prefix", &cli.service_prefix),
-    ];
-    for (key, value) in quoted {
+    ] {
         if let Some(v) = value {
             overrides.push(config::string_override(key, v));
         }
@@ -104,8 +84,7 @@ fn load(cli: &Cli) -> Result<Preset, ConfigError> {
     if let Some(d) = cli.duration_s {
         overrides.push(format!("controller.duration_s={d:?}"));
     }
-    overrides.extend(cli.set.iter().cloned());
-    config::load_selected(cli.config.as_deref(), &cli.preset, &overrides)
+    cli.preset.load(&overrides)
 }
 
 /// Opened on the loop thread that uses it: iceoryx2's ports are not `Send`.
@@ -197,11 +176,11 @@ impl PlantChild {
             )));
         }
         let mut cmd = std::process::Command::new(&exe);
-        match &cli.config {
+        match &cli.preset.config {
             Some(path) => cmd.arg("--config").arg(path),
-            None => cmd.arg("--preset").arg(&cli.preset),
+            None => cmd.arg("--preset").arg(&cli.preset.preset),
         };
-        for s in &cli.set {
+        for s in &cli.preset.set {
             cmd.arg("--set").arg(s);
         }
         let mode = match preset.runtime.mode {

@@ -11,7 +11,6 @@
 //! `hal::DeviceServer` (a malformed one is answered with the safe output and a fault).
 //! Ctrl-C or SIGTERM stops it: it releases its services and exits 0.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -28,21 +27,8 @@ use plant_sim::SimPlant;
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
-    /// Preset file (TOML). Without it, the embedded preset named by --preset.
-    #[arg(long, value_name = "PATH")]
-    config: Option<PathBuf>,
-    /// Embedded preset to use when --config is not given.
-    #[arg(long, default_value = "pendulum", value_parser = embedded_names())]
-    preset: String,
-    /// Override any preset key, validated like the file: --set plant.seed=7
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
-    /// Prefix of the shared-memory service names (overrides runtime.service_prefix).
-    #[arg(long, value_name = "PREFIX")]
-    service_prefix: Option<String>,
-    /// Timing mode (overrides runtime.mode): one period per command, or real time.
-    #[arg(long, value_parser = ["lockstep", "realtime"])]
-    mode: Option<String>,
+    #[command(flatten)]
+    preset: config::cli::PresetArgs,
     /// Watchdog: with no fresh command for this long while enabled, hold the safe
     /// output and report the watchdog fault. 0 disables it. Default: 50 ms in real
     /// time, none in lockstep (where time passes only with commands).
@@ -51,10 +37,6 @@ struct Cli {
     /// Busy-poll this long for the next command before blocking, µs.
     #[arg(long, value_name = "US", default_value_t = 100)]
     spin_us: u64,
-}
-
-fn embedded_names() -> clap::builder::PossibleValuesParser {
-    clap::builder::PossibleValuesParser::new(config::EMBEDDED.map(|(n, _)| n))
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -76,17 +58,7 @@ enum AppError {
 }
 
 fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
-    let mut overrides = Vec::new();
-    for (key, value) in [
-        ("runtime.mode", &cli.mode),
-        ("runtime.service_prefix", &cli.service_prefix),
-    ] {
-        if let Some(v) = value {
-            overrides.push(config::string_override(key, v));
-        }
-    }
-    overrides.extend(cli.set.iter().cloned());
-    let preset = config::load_selected(cli.config.as_deref(), &cli.preset, &overrides)?;
+    let preset = cli.preset.load(&[])?;
 
     let realtime = preset.runtime.mode == Mode::Realtime;
     let watchdog = match cli.watchdog_ms {
