@@ -14,8 +14,6 @@ use tdc_tests::{in_process, preset};
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-
-
 #[test]
 fn the_counter_sees_an_allocation() {
     // The instrument works: a Vec inside `count` is seen.

@@ -14,8 +14,6 @@ use iceoryx2::prelude::*;
 use tdc_tests::counting::{self, Counting, count};
 use tdc_tests::rig::{DriveThread, Integrator, IpcRig, Rig, unique_prefix};
 
-
-
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 

@@ -34,8 +34,8 @@ use hal::message::FLAG_ENABLE;
 use hal::{CommandMode, DeviceServer, DriveBackend, DriveCommand, DriveDevice, DriveFeedback};
 use iceoryx2::prelude::*;
 use plant_sim::SimPlant;
-use tdc_tests::rig::Integrator;
 use tdc_tests::counting::{Counting, arm, disarm};
+use tdc_tests::rig::Integrator;
 use tdc_tests::{bins, preset};
 
 #[global_allocator]
