@@ -353,3 +353,72 @@ pub fn log_preflight(preflight: &Preflight) {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unpinnable() -> RtSettings {
+        // CPU 1000 exists in no machine this runs on: the affinity cannot take effect.
+        RtSettings {
+            cpu: Some(1000),
+            ..RtSettings::NONE
+        }
+    }
+
+    #[test]
+    fn a_setting_that_does_not_take_effect_is_an_error_naming_it() {
+        // On a thread of its own, so the test harness's threads keep their affinity.
+        let result = std::thread::spawn(|| {
+            apply(&RtSettings {
+                allow_degraded: false,
+                ..unpinnable()
+            })
+            .map(|_| ())
+        })
+        .join()
+        .expect("thread");
+        let err = result.expect_err("an impossible affinity must not pass");
+        assert_eq!(err.setting, "cpu_affinity");
+        assert_eq!(err.wanted, "[1000]");
+        assert!(err.to_string().contains("allow_degraded"), "{err}");
+    }
+
+    #[test]
+    fn degraded_mode_runs_but_reports_the_failure() {
+        let (preflight, _guard) =
+            std::thread::spawn(|| apply(&unpinnable()).expect("degraded mode runs"))
+                .join()
+                .expect("thread");
+        let failed: Vec<_> = preflight.failures().map(|c| c.setting).collect();
+        assert_eq!(failed, ["cpu_affinity"]);
+        assert!(!preflight.system.preemption.is_empty());
+    }
+
+    #[test]
+    fn settings_that_take_effect_are_read_back_as_ok() {
+        let (preflight, _guard) = std::thread::spawn(|| {
+            apply(&RtSettings {
+                cpu: Some(0),
+                timer_slack_ns: Some(50_000),
+                prefault_stack_bytes: 256 * 1024,
+                allow_degraded: false,
+                ..RtSettings::NONE
+            })
+            .expect("CPU 0 and a timer slack are always possible")
+        })
+        .join()
+        .expect("thread");
+        assert!(
+            preflight.failures().next().is_none(),
+            "{:?}",
+            preflight.checks
+        );
+        let slack = preflight
+            .checks
+            .iter()
+            .find(|c| c.setting == "timer_slack")
+            .expect("checked");
+        assert_eq!(slack.got, "50000 ns");
+    }
+}
