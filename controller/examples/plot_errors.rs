@@ -13,24 +13,40 @@ use std::error::Error;
 
 use plotters::prelude::*;
 
+/// A joint's name and its (t, error) points.
+type Trace = (String, Vec<(f64, f64)>);
+
 struct Series {
     label: String,
     points: Vec<(f64, f64)>,
 }
 
-fn read(path: &str, joint: Option<&str>, scale: f64) -> Result<(String, Vec<(f64, f64)>), Box<dyn Error>> {
+fn read(path: &str, joint: Option<&str>, scale: f64) -> Result<Trace, Box<dyn Error>> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
     let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or(format!("{path}: empty"))?.split(',').collect();
-    let t = header.iter().position(|h| *h == "t_s").ok_or(format!("{path}: no t_s column"))?;
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or(format!("{path}: empty"))?
+        .split(',')
+        .collect();
+    let t = header
+        .iter()
+        .position(|h| *h == "t_s")
+        .ok_or(format!("{path}: no t_s column"))?;
     let (col, name) = match joint {
         Some(j) => {
             let want = format!("{j}_err");
-            let c = header.iter().position(|h| *h == want).ok_or(format!("{path}: no {want} column"))?;
+            let c = header
+                .iter()
+                .position(|h| *h == want)
+                .ok_or(format!("{path}: no {want} column"))?;
             (c, j.to_owned())
         }
         None => {
-            let c = header.iter().position(|h| h.ends_with("_err")).ok_or(format!("{path}: no error column"))?;
+            let c = header
+                .iter()
+                .position(|h| h.ends_with("_err"))
+                .ok_or(format!("{path}: no error column"))?;
             (c, header[c].trim_end_matches("_err").to_owned())
         }
     };
@@ -38,7 +54,9 @@ fn read(path: &str, joint: Option<&str>, scale: f64) -> Result<(String, Vec<(f64
     for (n, line) in lines.enumerate() {
         let f: Vec<&str> = line.split(',').collect();
         let parse = |i: usize| -> Result<f64, Box<dyn Error>> {
-            Ok(f.get(i).ok_or(format!("{path}:{}: short row", n + 2))?.parse::<f64>()?)
+            Ok(f.get(i)
+                .ok_or(format!("{path}:{}: short row", n + 2))?
+                .parse::<f64>()?)
         };
         points.push((parse(t)?, parse(col)? * scale));
     }
@@ -58,7 +76,11 @@ fn main() -> Result<(), Box<dyn Error>> {
             "--joint" => joint = Some(it.next().ok_or(usage)?.clone()),
             "--title" => title = Some(it.next().ok_or(usage)?.clone()),
             "--from" => from = it.next().ok_or(usage)?.parse::<f64>()?,
-            other => inputs.push(other.rsplit_once('=').ok_or(format!("{other}: expected LABEL=PATH; {usage}"))?),
+            other => inputs.push(
+                other
+                    .rsplit_once('=')
+                    .ok_or(format!("{other}: expected LABEL=PATH; {usage}"))?,
+            ),
         }
     }
     let unit = unit.ok_or(usage)?;
@@ -76,10 +98,22 @@ fn main() -> Result<(), Box<dyn Error>> {
         let (name, mut points) = read(path, joint.as_deref(), scale)?;
         points.retain(|p| p.0 >= from);
         joint_name = name;
-        series.push(Series { label: label.to_owned(), points });
+        series.push(Series {
+            label: label.to_owned(),
+            points,
+        });
     }
-    let t_max = series.iter().flat_map(|s| s.points.last()).map(|p| p.0).fold(0.0, f64::max);
-    let e_max = series.iter().flat_map(|s| s.points.iter()).map(|p| p.1.abs()).fold(0.0, f64::max) * 1.05;
+    let t_max = series
+        .iter()
+        .flat_map(|s| s.points.last())
+        .map(|p| p.0)
+        .fold(0.0, f64::max);
+    let e_max = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .map(|p| p.1.abs())
+        .fold(0.0, f64::max)
+        * 1.05;
 
     let root = SVGBackend::new(&out, (900, 420)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -99,14 +133,21 @@ fn main() -> Result<(), Box<dyn Error>> {
     for (i, s) in series.iter().enumerate() {
         let colour = colours[i % colours.len()];
         chart
-            .draw_series(LineSeries::new(s.points.iter().copied(), colour.stroke_width(1)))?
+            .draw_series(LineSeries::new(
+                s.points.iter().copied(),
+                colour.stroke_width(1),
+            ))?
             .label(s.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperLeft)
-        .border_style(BLACK).background_style(WHITE.mix(0.9)).draw()?;
+        .border_style(BLACK)
+        .background_style(WHITE.mix(0.9))
+        .draw()?;
     root.present()?;
     Ok(())
 }
