@@ -622,7 +622,8 @@ impl DriveBackend for ControllerEnd {
 pub enum Pacing {
     /// One control period per command, as fast as the controller sends.
     Lockstep,
-    /// The real time (`CLOCK_MONOTONIC`) since the previous command.
+    /// The real time between the controller's cycles, from the command stamps (the
+    /// controller's absolute deadlines); the watchdog runs on `CLOCK_MONOTONIC`.
     Realtime,
 }
 
