@@ -34,7 +34,7 @@ struct Cli {
     #[arg(long, value_parser = ["tdc", "tdcsa", "tdcge"])]
     law: Option<String>,
     /// Run length in seconds (overrides controller.duration_s).
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     duration_s: Option<f64>,
     /// Drive backend (overrides runtime.backend).
     #[arg(long, value_parser = ["in-process", "iceoryx2"])]
