@@ -20,6 +20,12 @@ pub struct RawRuntime {
     /// How long to wait for a drive's answer before the cycle fails, ms.
     #[serde(default = "default_timeout")]
     pub exchange_timeout_ms: f64,
+    /// Drive watchdog in realtime mode, ms: with no fresh command for this long the
+    /// drive (simulated in-process, or plant-sim) goes to its safe output and reports
+    /// the watchdog fault. 0 turns it off. Lockstep has none (time passes only with
+    /// commands).
+    #[serde(default = "default_watchdog")]
+    pub watchdog_ms: f64,
     /// SCHED_FIFO priority of the loop thread in realtime mode, 1..=99 (0: none).
     #[serde(default = "default_priority")]
     pub priority: i32,
@@ -79,6 +85,8 @@ pub struct RuntimeParams {
     pub mode: Mode,
     pub service_prefix: [u8; 64],
     pub exchange_timeout_s: f64,
+    /// Realtime drive watchdog, s (None: off).
+    pub watchdog_s: Option<f64>,
     pub priority: i32,
     pub cpu: Option<usize>,
     pub lock_memory: bool,
@@ -166,6 +174,13 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
             "must be in (0, 60000]",
         ));
     }
+    if !(r.watchdog_ms.is_finite() && (0.0..=60_000.0).contains(&r.watchdog_ms)) {
+        return Err(fail(
+            "watchdog_ms",
+            r.watchdog_ms.to_string(),
+            "must be 0 (off) to 60000 ms",
+        ));
+    }
     if !(0..=99).contains(&r.priority) {
         return Err(fail(
             "priority",
@@ -227,6 +242,7 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
         mode,
         service_prefix: fixed_name(p),
         exchange_timeout_s: r.exchange_timeout_ms / 1000.0,
+        watchdog_s: (r.watchdog_ms > 0.0).then_some(r.watchdog_ms / 1000.0),
         priority: r.priority,
         cpu: r.cpu,
         lock_memory: r.lock_memory,
@@ -250,6 +266,9 @@ fn default_prefix() -> String {
 }
 fn default_timeout() -> f64 {
     1000.0
+}
+fn default_watchdog() -> f64 {
+    50.0
 }
 fn default_priority() -> i32 {
     80

@@ -112,7 +112,15 @@ fn open_backend(
                     preset.name()
                 ))
             })?;
-            Ok(Box::new(InProcess::new(plant, preset.controller.period_s)))
+            let mut backend = InProcess::new(plant, preset.controller.period_s);
+            if preset.runtime.mode == Mode::Realtime {
+                // The simulated drive's watchdog, on the commands' stamps: a stall of the
+                // loop longer than it ends in the safe output, as with a real drive.
+                backend
+                    .server_mut()
+                    .set_gap_watchdog(preset.runtime.watchdog_s);
+            }
+            Ok(Box::new(backend))
         }
         #[cfg(feature = "iceoryx2")]
         BackendKind::Iceoryx2 => {

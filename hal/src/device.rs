@@ -48,6 +48,8 @@ pub struct DeviceServer<D> {
     served: u64,
     /// The output applied over the last period: a drive holds it until the next command.
     held: [f64; MAX_AXES],
+    /// Longest the drive holds an output without a fresh command, s (None: forever).
+    gap_watchdog_s: Option<f64>,
 }
 
 impl<D: DriveDevice> DeviceServer<D> {
@@ -61,6 +63,7 @@ impl<D: DriveDevice> DeviceServer<D> {
             fault: 0,
             served: 0,
             held: [0.0; MAX_AXES],
+            gap_watchdog_s: None,
         }
     }
 
@@ -70,6 +73,16 @@ impl<D: DriveDevice> DeviceServer<D> {
 
     pub fn device_mut(&mut self) -> &mut D {
         &mut self.device
+    }
+
+    /// Makes the drive hold an output for at most `watchdog_s` when a command comes
+    /// late ([`Advance::Elapsed`] longer than a period): past that it goes to its safe
+    /// output (zero), reports [`FAULT_WATCHDOG`] and stays safe until the next session,
+    /// as a drive's watchdog does. For a device served from commands' stamps (the
+    /// in-process backend); a transport with a wall-clock watchdog of its own calls
+    /// [`DeviceServer::watchdog_expired`] instead.
+    pub fn set_gap_watchdog(&mut self, watchdog_s: Option<f64>) {
+        self.gap_watchdog_s = watchdog_s;
     }
 
     /// The control period, ns.
@@ -110,7 +123,7 @@ impl<D: DriveDevice> DeviceServer<D> {
                 Advance::Elapsed(dt) => dt,
             };
             // A tripped watchdog holds the safe output until the next session.
-            let apply =
+            let mut apply =
                 valid && in_order && command.is_enabled() && self.fault & FAULT_WATCHDOG == 0;
             let zero = [0.0; MAX_AXES];
             let output = if apply {
@@ -121,10 +134,24 @@ impl<D: DriveDevice> DeviceServer<D> {
             // A command that comes more than a period after the previous one (the
             // controller overran and skipped periods) finds the drive still holding the
             // previous output; the new one acts from now, for one period.
+            let gap = dt - self.period_s;
             let limited = if dt > 1.5 * self.period_s {
                 let held = self.held;
-                self.device.advance(&held[..axes], dt - self.period_s)
-                    | self.device.advance(output, self.period_s)
+                match self.gap_watchdog_s {
+                    Some(w) if gap > w && held[..axes].iter().any(|v| *v != 0.0) => {
+                        // Held for the watchdog time, then safe for the rest of the gap
+                        // and for this period: the late command is not applied.
+                        self.fault |= FAULT_WATCHDOG;
+                        apply = false;
+                        let limited = self.device.advance(&held[..axes], w);
+                        self.device.advance(&zero[..axes], gap - w + self.period_s);
+                        limited
+                    }
+                    _ => {
+                        self.device.advance(&held[..axes], gap)
+                            | self.device.advance(output, self.period_s)
+                    }
+                }
             } else {
                 self.device.advance(output, dt)
             };
@@ -132,7 +159,9 @@ impl<D: DriveDevice> DeviceServer<D> {
                 self.fault |= FAULT_LIMITED;
             }
             self.held = [0.0; MAX_AXES];
-            self.held[..axes].copy_from_slice(output);
+            if apply {
+                self.held[..axes].copy_from_slice(output);
+            }
             self.time_ns += match advance {
                 Advance::Period => self.period_ns,
                 Advance::Elapsed(dt) => (dt * 1e9).round() as u64,
@@ -303,5 +332,59 @@ pub(crate) mod tests {
         assert!((log[1].1 - 0.003).abs() < 1e-12);
         assert_eq!(log[2], (5.0, 0.001));
         assert_eq!(log[3], (7.0, 0.001));
+    }
+
+    #[test]
+    fn a_gap_longer_than_the_watchdog_ends_in_the_safe_output_and_a_fault() {
+        #[derive(Debug, Default)]
+        struct Log(Vec<(f64, f64)>);
+        impl DriveDevice for Log {
+            fn axes(&self) -> usize {
+                1
+            }
+            fn mode(&self) -> CommandMode {
+                CommandMode::Torque
+            }
+            fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
+                self.0.push((output[0], dt_s));
+                false
+            }
+            fn sample(&mut self, _: &mut [u32]) {}
+        }
+        let mut server = DeviceServer::new(Log::default(), 0.001);
+        server.set_gap_watchdog(Some(0.050));
+        server.answer(
+            &DriveCommand::sync(0, CommandMode::Torque, 1),
+            Advance::Period,
+        );
+        let cmd = |seq: u64, v: f64| {
+            let mut c = DriveCommand::zeroed(seq, 0, CommandMode::Torque, 1);
+            c.flags = FLAG_ENABLE;
+            c.value[0] = v;
+            c
+        };
+        server.answer(&cmd(1, 2.0), Advance::Period);
+        // 30 ms late: inside the watchdog, held and then applied.
+        let fb = server.answer(&cmd(2, 3.0), Advance::Elapsed(0.031));
+        assert_eq!(fb.fault & FAULT_WATCHDOG, 0);
+        // 200 ms late: held 50 ms, then safe; the late command is refused.
+        let fb = server.answer(&cmd(3, 4.0), Advance::Elapsed(0.201));
+        assert_ne!(fb.fault & FAULT_WATCHDOG, 0);
+        assert_eq!(fb.status, STATUS_SAFE_OUTPUT);
+        let log = &server.device().0;
+        assert_eq!(
+            log[3].0, 3.0,
+            "the last output is held for the watchdog time"
+        );
+        assert!((log[3].1 - 0.050).abs() < 1e-12);
+        assert_eq!(
+            log[4].0, 0.0,
+            "then the safe output, for the rest of the gap and this period"
+        );
+        assert!((log[4].1 - 0.151).abs() < 1e-12);
+        // Safe until the next session.
+        let fb = server.answer(&cmd(4, 5.0), Advance::Period);
+        assert_eq!(fb.status, STATUS_SAFE_OUTPUT);
+        assert_eq!(server.device().0.last(), Some(&(0.0, 0.001)));
     }
 }

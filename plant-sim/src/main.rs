@@ -30,8 +30,9 @@ struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
     /// Watchdog: with no fresh command for this long while enabled, hold the safe
-    /// output and report the watchdog fault. 0 disables it. Default: 50 ms in real
-    /// time, none in lockstep (where time passes only with commands).
+    /// output and report the watchdog fault. 0 disables it. Default: the preset's
+    /// runtime.watchdog_ms (50 ms) in real time, none in lockstep (where time passes
+    /// only with commands).
     #[arg(long, value_name = "MS")]
     watchdog_ms: Option<f64>,
     /// Busy-poll this long for the next command before blocking, µs.
@@ -67,7 +68,7 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
         }
         Some(0.0) => None,
         Some(ms) => Some(Duration::from_secs_f64(ms / 1000.0)),
-        None if realtime => Some(Duration::from_millis(50)),
+        None if realtime => preset.runtime.watchdog_s.map(Duration::from_secs_f64),
         None => None,
     };
     let plant =
