@@ -8,6 +8,9 @@
 # usage: scripts/bench-rt.sh [DURATION_S=60] [CPU=1] [PRIORITY=80] [CONTROLLER ARGS...]
 #   e.g. scripts/bench-rt.sh 60 none 80 --backend iceoryx2 --spawn-plant
 # Needs root (SCHED_FIFO, mlockall) and cyclictest (apt-get install rt-tests).
+# The drive watchdog is off (runtime.watchdog_ms = 0, passed on to a spawned plant-sim):
+# this measures timing, and a hypervisor pause longer than the watchdog would otherwise
+# end the run (rightly, beside a real drive) before the distribution is complete.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 duration=${1:-60}
@@ -31,11 +34,11 @@ cyclictest -m -p "$prio" -i 1000 -t 1 "${pin_ct[@]}" -D "$duration" -h 5000 -q \
     > "$out/cyclictest.txt" &
 ct=$!
 ./target/release/controller --mode realtime --duration-s "$duration" \
-    --set runtime.priority="$prio" "${pin_ctl[@]}" \
+    --set runtime.priority="$prio" --set runtime.watchdog_ms=0 "${pin_ctl[@]}" \
     --summary-json "$out/controller.json" "${@:4}" > "$out/controller.txt"
 wait "$ct"
 
-python3 - "$out/cyclictest.txt" "$out/controller.json" <<'PY'
+python3 - "$out/cyclictest.txt" "$out/controller.json" "$cpu" <<'PY'
 import json, sys
 
 def quantiles(hist, total, overflow, maximum):
@@ -76,7 +79,7 @@ def late(hist, over, limit):
 rows = []
 ct_q = quantiles(ct_hist, ct_total, ct_over, ct_max)
 c_q = quantiles(c_hist, c_total, c_over, c_max)
-print(f"wake-up latency at 1 kHz, SCHED_FIFO, same CPU, same {ct_total} / {c_total} cycles")
+print(f"wake-up latency at 1 kHz, SCHED_FIFO, CPU {sys.argv[3]}, run side by side: {ct_total} / {c_total} cycles")
 print(f"{'':28}{'cyclictest':>14}{'controller':>14}{'ratio':>9}")
 for name, a, b in zip(("p50 µs", "p99 µs", "p99.9 µs"), ct_q, c_q):
     print(f"{name:28}{a:>14.1f}{b:>14.1f}{(b / a if a else float('nan')):>9.2f}")
