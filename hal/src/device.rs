@@ -293,38 +293,42 @@ pub(crate) mod tests {
         assert_eq!(fb.stamp_ns, 2_000_000, "only the commands' periods");
     }
 
+    /// Records (output, dt) of every advance.
+    #[derive(Debug, Default)]
+    struct Log(Vec<(f64, f64)>);
+
+    impl DriveDevice for Log {
+        fn axes(&self) -> usize {
+            1
+        }
+        fn mode(&self) -> CommandMode {
+            CommandMode::Torque
+        }
+        fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
+            self.0.push((output[0], dt_s));
+            false
+        }
+        fn sample(&mut self, _: &mut [u32]) {}
+    }
+
+    /// An enabled command of one axis.
+    fn enabled_at(seq: u64, v: f64) -> DriveCommand {
+        let mut c = DriveCommand::zeroed(seq, 0, CommandMode::Torque, 1);
+        c.flags = FLAG_ENABLE;
+        c.value[0] = v;
+        c
+    }
+
     #[test]
     fn after_a_gap_the_previous_output_is_held_and_the_new_one_acts_for_one_period() {
-        /// Records (output, dt) of every advance.
-        #[derive(Debug, Default)]
-        struct Log(Vec<(f64, f64)>);
-        impl DriveDevice for Log {
-            fn axes(&self) -> usize {
-                1
-            }
-            fn mode(&self) -> CommandMode {
-                CommandMode::Torque
-            }
-            fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
-                self.0.push((output[0], dt_s));
-                false
-            }
-            fn sample(&mut self, _: &mut [u32]) {}
-        }
         let mut server = DeviceServer::new(Log::default(), 0.001);
         server.answer(
             &DriveCommand::sync(0, CommandMode::Torque, 1),
             Advance::Period,
         );
-        let cmd = |seq: u64, v: f64| {
-            let mut c = DriveCommand::zeroed(seq, 0, CommandMode::Torque, 1);
-            c.flags = FLAG_ENABLE;
-            c.value[0] = v;
-            c
-        };
-        server.answer(&cmd(1, 2.0), Advance::Period);
-        server.answer(&cmd(2, 5.0), Advance::Elapsed(0.004));
-        server.answer(&cmd(3, 7.0), Advance::Elapsed(0.001));
+        server.answer(&enabled_at(1, 2.0), Advance::Period);
+        server.answer(&enabled_at(2, 5.0), Advance::Elapsed(0.004));
+        server.answer(&enabled_at(3, 7.0), Advance::Elapsed(0.001));
         let log = &server.device().0;
         assert_eq!(log.len(), 4);
         assert_eq!(log[0], (2.0, 0.001));
@@ -336,39 +340,18 @@ pub(crate) mod tests {
 
     #[test]
     fn a_gap_longer_than_the_watchdog_ends_in_the_safe_output_and_a_fault() {
-        #[derive(Debug, Default)]
-        struct Log(Vec<(f64, f64)>);
-        impl DriveDevice for Log {
-            fn axes(&self) -> usize {
-                1
-            }
-            fn mode(&self) -> CommandMode {
-                CommandMode::Torque
-            }
-            fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
-                self.0.push((output[0], dt_s));
-                false
-            }
-            fn sample(&mut self, _: &mut [u32]) {}
-        }
         let mut server = DeviceServer::new(Log::default(), 0.001);
         server.set_gap_watchdog(Some(0.050));
         server.answer(
             &DriveCommand::sync(0, CommandMode::Torque, 1),
             Advance::Period,
         );
-        let cmd = |seq: u64, v: f64| {
-            let mut c = DriveCommand::zeroed(seq, 0, CommandMode::Torque, 1);
-            c.flags = FLAG_ENABLE;
-            c.value[0] = v;
-            c
-        };
-        server.answer(&cmd(1, 2.0), Advance::Period);
+        server.answer(&enabled_at(1, 2.0), Advance::Period);
         // 30 ms late: inside the watchdog, held and then applied.
-        let fb = server.answer(&cmd(2, 3.0), Advance::Elapsed(0.031));
+        let fb = server.answer(&enabled_at(2, 3.0), Advance::Elapsed(0.031));
         assert_eq!(fb.fault & FAULT_WATCHDOG, 0);
         // 200 ms late: held 50 ms, then safe; the late command is refused.
-        let fb = server.answer(&cmd(3, 4.0), Advance::Elapsed(0.201));
+        let fb = server.answer(&enabled_at(3, 4.0), Advance::Elapsed(0.201));
         assert_ne!(fb.fault & FAULT_WATCHDOG, 0);
         assert_eq!(fb.status, STATUS_SAFE_OUTPUT);
         let log = &server.device().0;
@@ -383,7 +366,7 @@ pub(crate) mod tests {
         );
         assert!((log[4].1 - 0.151).abs() < 1e-12);
         // Safe until the next session.
-        let fb = server.answer(&cmd(4, 5.0), Advance::Period);
+        let fb = server.answer(&enabled_at(4, 5.0), Advance::Period);
         assert_eq!(fb.status, STATUS_SAFE_OUTPUT);
         assert_eq!(server.device().0.last(), Some(&(0.0, 0.001)));
     }
