@@ -33,6 +33,17 @@ impl EncoderSpec {
         }
     }
 
+    /// A rotary encoder of `counts_per_motor_rev` counts per motor revolution (lines ×
+    /// counts per line) behind a gearbox.
+    pub fn rotary_counts(counts_per_motor_rev: f64, gear_ratio: f64) -> Self {
+        Self {
+            counts_per_unit: counts_per_motor_rev * gear_ratio / TAU,
+            sign: 1.0,
+            offset: 0.0,
+            counter_bits: 32,
+        }
+    }
+
     /// A linear encoder of the given resolution (m per count).
     pub fn linear(resolution_m: f64) -> Self {
         Self {

@@ -1,0 +1,169 @@
+//! The iceoryx2 transport: both ends of the drive channels over zero-copy shared memory.
+//!
+//! Four publish-subscribe services under one prefix `P`, and two event services that
+//! wake the receivers:
+//!
+//! | service                   | payload          | publisher      | subscriber     |
+//! |---------------------------|------------------|----------------|----------------|
+//! | `P/drive/command`         | `DriveCommand`   | the controller | the drive      |
+//! | `P/drive/feedback`        | `DriveFeedback`  | the drive      | the controller |
+//! | `P/drive/session/request` | `SessionRequest` | the controller | the drive      |
+//! | `P/drive/session/reply`   | `SessionReply`   | the drive      | the controller |
+//! | `P/drive/command` (event) | wakes the drive  | the controller | the drive      |
+//! | `P/drive/feedback` (event)| wakes the controller | the drive  | the controller |
+//!
+//! A session message wakes its receiver through the event of the same direction, so
+//! each end waits on one listener. Every service admits one publisher and one
+//! subscriber, keeps no history and is created by whichever end comes first with the
+//! same settings; an end that finds a service with other settings refuses it. So while
+//! a controller runs, no other process can inject commands, and while a drive serves,
+//! no other process can answer in its place. iceoryx2 creates the channels' shared
+//! memory mode 0600: only the same user can join at all. The prefix also becomes
+//! iceoryx2's file prefix, so pairs on different prefixes (and tests running in
+//! parallel) never see each other's nodes.
+//!
+//! Waiting:
+//! - The controller, and a drive in lockstep, spin-then-block: poll the subscriber for
+//!   [`IpcConfig::spin`] (the round trip is then that of shared memory, a few µs, when
+//!   both sides are busy), then block on the listener (the CPU is free; the wake-up
+//!   across CPUs costs tens to hundreds of µs).
+//! - A drive in real time knows when the next command is due (the server's
+//!   [`next_command_due`](crate::DriveServer::next_command_due), from the command
+//!   stamps): it sleeps on its listener until [`ServeSettings::wake_early`] before that,
+//!   then polls, so that the exchange costs about a lockstep round trip and the CPU
+//!   idles between cycles.
+//!
+//! Our code allocates nothing on either end's per-message path; iceoryx2 0.10 itself
+//! allocates one small reference-counted block per sent sample (`Publisher::loan_uninit`):
+//! one allocation and one free per message, `tests/ipc_alloc.rs`.
+//!
+//! - [`ControllerEnd`] implements [`DriveBackend`](crate::DriveBackend).
+//! - [`DeviceEnd`] is the library API of a drive process: [`DeviceEnd::serve`] a
+//!   [`DriveServer`](crate::DriveServer) in lockstep or real time. `plant-sim` is its
+//!   first user.
+//!
+//! iceoryx2's own signal handling is disabled on every node: the application owns
+//! SIGINT/SIGTERM (with `ctrlc`) and shuts down by dropping the ends, which removes
+//! every file it created.
+
+mod controller_end;
+mod device_end;
+mod endpoint;
+
+use std::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::{FileName, SemanticString as _};
+
+pub use controller_end::ControllerEnd;
+pub use device_end::{DeviceEnd, Pacing, ServeReport, ServeSettings};
+
+/// Where and how the two ends meet. Both ends must use the same prefix.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IpcConfig {
+    /// 1 to 48 characters of `[A-Za-z0-9_-]`.
+    pub service_prefix: String,
+    /// How long a receiver busy-polls before it blocks on the event.
+    pub spin: Duration,
+}
+
+impl IpcConfig {
+    /// Default spin: longer than a lockstep round trip across two busy CPUs, short
+    /// enough that a waiting end mostly sleeps.
+    pub const DEFAULT_SPIN: Duration = Duration::from_micros(100);
+
+    pub fn new(service_prefix: &str) -> Self {
+        Self {
+            service_prefix: service_prefix.to_owned(),
+            spin: Self::DEFAULT_SPIN,
+        }
+    }
+
+    /// `"<prefix>/drive/command"`.
+    pub fn command_service(&self) -> String {
+        format!("{}/drive/command", self.service_prefix)
+    }
+
+    /// `"<prefix>/drive/feedback"`.
+    pub fn feedback_service(&self) -> String {
+        format!("{}/drive/feedback", self.service_prefix)
+    }
+
+    /// `"<prefix>/drive/session/request"`.
+    pub fn session_request_service(&self) -> String {
+        format!("{}/drive/session/request", self.service_prefix)
+    }
+
+    /// `"<prefix>/drive/session/reply"`.
+    pub fn session_reply_service(&self) -> String {
+        format!("{}/drive/session/reply", self.service_prefix)
+    }
+
+    /// The iceoryx2 file prefix of this pair: every file it creates in `/dev/shm` and in
+    /// iceoryx2's root directory starts with it.
+    pub fn file_prefix(&self) -> String {
+        format!("tdc_{}_", self.service_prefix)
+    }
+
+    fn validate(&self) -> Result<(), IpcError> {
+        let p = &self.service_prefix;
+        if p.is_empty()
+            || p.len() > 48
+            || !p
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        {
+            return Err(IpcError::Prefix(p.clone()));
+        }
+        Ok(())
+    }
+
+    fn iceoryx_config(&self) -> Result<Config, IpcError> {
+        // Defaults, not a config file found on the machine: both ends must agree.
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(self.file_prefix().as_bytes())
+            .map_err(|_| IpcError::Prefix(self.service_prefix.clone()))?;
+        Ok(config)
+    }
+}
+
+/// A start-up failure of an end. Each names the service prefix and what to do.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum IpcError {
+    #[error("service prefix {0:?}: must be 1 to 48 characters of [A-Za-z0-9_-]")]
+    Prefix(String),
+    #[error("service prefix {prefix}: cannot create the iceoryx2 node: {reason}")]
+    Node { prefix: String, reason: String },
+    #[error("service {service}: cannot open or create it: {reason}")]
+    Service { service: String, reason: String },
+    #[error(
+        "service {service} exists with other settings ({found}); it must admit exactly one \
+         publisher and one subscriber and keep no history: refusing to use it"
+    )]
+    Incompatible { service: String, found: String },
+    #[error(
+        "service {service} already has its {role}: another {peer} is running on service prefix \
+         {prefix}; stop it or choose another --service-prefix"
+    )]
+    Taken {
+        service: String,
+        role: &'static str,
+        peer: &'static str,
+        prefix: String,
+    },
+    #[error("service {service}: cannot create the {port}: {reason}")]
+    Port {
+        service: String,
+        port: &'static str,
+        reason: String,
+    },
+    #[error(
+        "no drive answered on service prefix {prefix} within {timeout_s} s: is plant-sim \
+         running with --service-prefix {prefix}?"
+    )]
+    NoDrive { prefix: String, timeout_s: f64 },
+}
+
+#[cfg(test)]
+mod tests;

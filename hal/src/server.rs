@@ -1,0 +1,711 @@
+//! The drive side's one state machine: session, pacing and watchdog, transport-free.
+//!
+//! [`DriveServer`] wraps a [`DriveDevice`] with the rules every transport must follow
+//! identically. The in-process backend and the iceoryx2 serve loop are thin loops that
+//! hand it messages and a clock reading; they decide nothing.
+//!
+//! - **Session.** A [`SessionRequest`] whose configuration equals the drive's own starts
+//!   a session: the device is configured, sequence, stamps and faults start afresh.
+//!   Anything else is refused, and commands outside a session are answered with the
+//!   safe output and [`Faults::NO_SESSION`]. Nothing else clears a fault.
+//! - **Validation.** Every command is checked (`DriveCommand::check`); its `seq` and
+//!   `stamp_ns` must increase. A bad one is a fault: the safe output until the next
+//!   session.
+//! - **Pacing, one rule.** The device's time advances by the difference of the command
+//!   stamps (the controller's deadlines), whatever the transport or mode: exactly one
+//!   period per command in lockstep, the skipped periods too after a real-time overrun.
+//!   Command k is written at drive time `a_k` and the feedback is latched at
+//!   `a_k + period`; through a gap the device holds its previous output.
+//! - **Watchdog, one rule.** While the device is active, a command must arrive within
+//!   the watchdog time of the previous one, measured on the clock the transport
+//!   supplies (`CLOCK_MONOTONIC` for both shipped transports). Checked when a command
+//!   arrives and whenever the transport is idle ([`DriveServer::poll`]). On expiry the
+//!   device is safe-stopped at drive time `a_last + watchdog`, and the fault holds
+//!   until the next session.
+//! - **Waiting.** [`DriveServer::next_command_due`] says when, on the transport's clock,
+//!   the next command is expected (from the stamps and the earliest arrival seen), so
+//!   that a real-time transport can sleep until just before it and then poll.
+//!
+//! Everything here is allocation-free per command; lifecycle events are queued in a
+//! fixed ring for the transport's logging (see [`DriveEvent`]).
+
+use crate::device::{DeviceError, DriveDevice};
+use crate::handshake::{self, ConfigInvalid};
+use crate::message::{
+    CommandMode, DriveCommand, DriveConfig, DriveFeedback, Faults, Identity, MAX_AXES,
+    SessionReply, SessionRequest, Status, VERDICT_ACCEPTED, VERDICT_DEVICE_ERROR,
+    VERDICT_MISMATCH, WireDeviceError,
+};
+
+/// Something a person should hear of, queued by the server for the transport's logger.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DriveEvent {
+    /// A session began; the device is configured.
+    SessionAccepted { session: u64, controller: Identity },
+    /// A handshake was refused: the controller asked for `requested`.
+    SessionRefused {
+        session: u64,
+        controller: Identity,
+        requested: DriveConfig,
+    },
+    /// The device's `configure` failed.
+    ConfigureFailed { error: DeviceError },
+    /// The device was activated (first enabled command).
+    Activated,
+    /// The device was deactivated (a disabled command, a new session, shutdown).
+    Deactivated,
+    /// The device was safe-stopped.
+    SafeStop { reason: Faults, at_ns: u64 },
+    /// A device operation failed.
+    DeviceFailed { error: DeviceError },
+    /// The server shut the device down.
+    Shutdown,
+}
+
+/// Capacity of the event ring; older events are dropped (and counted) beyond it.
+pub const EVENT_RING: usize = 16;
+
+/// Where the drive is in its lifecycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// No agreed session.
+    Idle,
+    /// Configured, holding the safe output (not enabled).
+    Ready,
+    /// Enabled: writing the controller's commands.
+    Active,
+    /// A fault: safe output until the next session.
+    Faulted,
+}
+
+/// What the server has done, for reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ServerStats {
+    pub commands: u64,
+    pub sessions: u64,
+    pub refused_sessions: u64,
+    pub watchdog_trips: u64,
+    pub events_dropped: u64,
+}
+
+/// The drive side's state machine around a device. See the module docs.
+#[derive(Debug)]
+pub struct DriveServer<D> {
+    device: D,
+    own: DriveConfig,
+    identity: Identity,
+    axes: usize,
+    mode: CommandMode,
+    period_ns: u64,
+    watchdog_ns: Option<u64>,
+    state: State,
+    last_seq: Option<u64>,
+    last_stamp: Option<u64>,
+    /// Transport clock at the last command's arrival.
+    last_arrival: Option<u64>,
+    /// Drive time at which the last command was (or would have been) written.
+    last_apply_ns: u64,
+    /// Drive time of the last sample: the drive's now.
+    time_ns: u64,
+    faults: Faults,
+    error: WireDeviceError,
+    counts: [u32; MAX_AXES],
+    /// Earliest `arrival − stamp` seen this session: when a stamp's command comes.
+    arrival_offset: Option<i64>,
+    events: [Option<DriveEvent>; EVENT_RING],
+    event_head: usize,
+    event_len: usize,
+    stats: ServerStats,
+}
+
+impl<D: DriveDevice> DriveServer<D> {
+    /// A server for `device` whose own configuration is `own` (from the drive's preset
+    /// or its hardware), with a watchdog of `watchdog_ns` (`None`: off; otherwise at
+    /// least one period).
+    pub fn new(
+        device: D,
+        own: DriveConfig,
+        identity: Identity,
+        watchdog_ns: Option<u64>,
+    ) -> Result<Self, ConfigInvalid> {
+        handshake::validate(&own)?;
+        if let Some(w) = watchdog_ns
+            && w < own.period_ns
+        {
+            return Err(ConfigInvalid {
+                field: "runtime.watchdog_ms".into(),
+                value: (w as f64 * 1e-6).to_string(),
+                allowed: "must be at least one control period (or 0: off)",
+            });
+        }
+        let mode = own.mode().unwrap_or(CommandMode::Torque);
+        Ok(Self {
+            device,
+            axes: own.axes as usize,
+            mode,
+            period_ns: own.period_ns,
+            own,
+            identity,
+            watchdog_ns,
+            state: State::Idle,
+            last_seq: None,
+            last_stamp: None,
+            last_arrival: None,
+            last_apply_ns: 0,
+            time_ns: 0,
+            faults: Faults::empty(),
+            error: WireDeviceError::NONE,
+            counts: [0; MAX_AXES],
+            arrival_offset: None,
+            events: [None; EVENT_RING],
+            event_head: 0,
+            event_len: 0,
+            stats: ServerStats::default(),
+        })
+    }
+
+    pub fn device(&self) -> &D {
+        &self.device
+    }
+
+    /// The device, for a test or a simulator's instruments. Its lifecycle belongs to
+    /// the server.
+    pub fn device_mut(&mut self) -> &mut D {
+        &mut self.device
+    }
+
+    pub fn config(&self) -> &DriveConfig {
+        &self.own
+    }
+
+    pub fn identity(&self) -> &Identity {
+        &self.identity
+    }
+
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    pub fn faults(&self) -> Faults {
+        self.faults
+    }
+
+    pub fn stats(&self) -> ServerStats {
+        self.stats
+    }
+
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// The drive's time (of the last sample), ns.
+    pub fn time_ns(&self) -> u64 {
+        self.time_ns
+    }
+
+    /// The next queued event, oldest first.
+    pub fn pop_event(&mut self) -> Option<DriveEvent> {
+        if self.event_len == 0 {
+            return None;
+        }
+        let e = self.events[self.event_head].take();
+        self.event_head = (self.event_head + 1) % EVENT_RING;
+        self.event_len -= 1;
+        e
+    }
+
+    fn event(&mut self, e: DriveEvent) {
+        if self.event_len == EVENT_RING {
+            self.event_head = (self.event_head + 1) % EVENT_RING;
+            self.event_len -= 1;
+            self.stats.events_dropped += 1;
+        }
+        self.events[(self.event_head + self.event_len) % EVENT_RING] = Some(e);
+        self.event_len += 1;
+    }
+
+    /// Answers a handshake at transport time `now_ns`. See the module docs.
+    pub fn on_session(&mut self, request: &SessionRequest, now_ns: u64) -> SessionReply {
+        let _ = now_ns;
+        if self.state == State::Active {
+            self.deactivate();
+        }
+        let mut reply = SessionReply {
+            session: request.session,
+            verdict: VERDICT_ACCEPTED,
+            reserved: 0,
+            config: self.own,
+            drive: self.identity,
+            feedback: DriveFeedback::zeroed(self.axes),
+        };
+        self.last_seq = None;
+        self.last_stamp = None;
+        self.last_arrival = None;
+        self.arrival_offset = None;
+        self.faults = Faults::empty();
+        self.error = WireDeviceError::NONE;
+        // Compared field by field, the digest included: equal or refused. Allocates only
+        // when they differ (the names are found again by whoever reports it).
+        if request.config != self.own {
+            self.state = State::Idle;
+            self.stats.refused_sessions += 1;
+            reply.verdict = VERDICT_MISMATCH;
+            reply.feedback.fault = Faults::NO_SESSION.bits();
+            reply.feedback.status = Status::SAFE_OUTPUT.bits();
+            self.event(DriveEvent::SessionRefused {
+                session: request.session,
+                controller: request.controller,
+                requested: request.config,
+            });
+            return reply;
+        }
+        if let Err(error) = self.device.configure(&request.config) {
+            self.device.on_error(&error);
+            self.state = State::Idle;
+            self.stats.refused_sessions += 1;
+            reply.verdict = VERDICT_DEVICE_ERROR;
+            reply.feedback.fault = (Faults::DEVICE | Faults::NO_SESSION).bits();
+            reply.feedback.error = error.to_wire();
+            reply.feedback.status = Status::SAFE_OUTPUT.bits();
+            self.event(DriveEvent::ConfigureFailed { error });
+            return reply;
+        }
+        self.state = State::Ready;
+        self.stats.sessions += 1;
+        self.last_apply_ns = self.time_ns;
+        self.event(DriveEvent::SessionAccepted {
+            session: request.session,
+            controller: request.controller,
+        });
+        self.read(self.time_ns);
+        reply.feedback = self.feedback(0, false);
+        reply
+    }
+
+    /// Answers one command that arrived at transport time `now_ns`. Never fails: a bad
+    /// command is answered with the safe output and a fault, so that the controller
+    /// learns of it in the same cycle.
+    pub fn on_command(&mut self, command: &DriveCommand, now_ns: u64) -> DriveFeedback {
+        self.poll(now_ns);
+        self.stats.commands += 1;
+        if self.state == State::Idle {
+            self.faults |= Faults::NO_SESSION;
+            let mut fb = DriveFeedback::zeroed(self.axes);
+            fb.answers_seq = command.seq;
+            fb.stamp_ns = self.time_ns;
+            fb.status = Status::SAFE_OUTPUT.bits();
+            fb.fault = self.faults.bits();
+            return fb;
+        }
+        let valid = command.check(self.axes, self.mode).is_ok();
+        let in_order = self.last_seq.is_none_or(|s| command.seq > s)
+            && self.last_stamp.is_none_or(|s| command.stamp_ns > s);
+        if !valid {
+            self.fault(Faults::BAD_COMMAND, self.time_ns);
+        } else if !in_order {
+            self.fault(Faults::SEQUENCE, self.time_ns);
+        }
+        // How far the drive advances: the stamps' difference, one period otherwise.
+        let dt = match self.last_stamp {
+            Some(last) if valid && in_order => command.stamp_ns - last,
+            Some(_) => self.period_ns,
+            None => 0,
+        };
+        let apply_at = (self.last_apply_ns + dt).max(self.time_ns);
+        if valid && in_order {
+            self.last_seq = Some(command.seq);
+            self.last_stamp = Some(command.stamp_ns);
+            let offset = now_ns as i64 - command.stamp_ns as i64;
+            self.arrival_offset = Some(self.arrival_offset.map_or(offset, |o| o.min(offset)));
+        }
+        self.last_arrival = Some(now_ns);
+        self.last_apply_ns = apply_at;
+        let mut applied = false;
+        let mut limited = false;
+        if valid && in_order {
+            match (command.is_enabled(), self.state) {
+                (true, State::Ready) => {
+                    if self.activate() {
+                        (applied, limited) = self.write(&command.value, apply_at);
+                    }
+                }
+                (true, State::Active) => (applied, limited) = self.write(&command.value, apply_at),
+                (false, State::Active) => self.deactivate(),
+                _ => {}
+            }
+        }
+        self.read(apply_at + self.period_ns);
+        self.faults.set(Faults::LIMITED, limited);
+        self.feedback(command.seq, applied)
+    }
+
+    /// The transport is idle at `now_ns`: checks the watchdog.
+    pub fn poll(&mut self, now_ns: u64) {
+        if let Some(deadline) = self.watchdog_deadline()
+            && now_ns > deadline
+        {
+            let w = self.watchdog_ns.unwrap_or(0);
+            self.stats.watchdog_trips += 1;
+            let at = (self.last_apply_ns + w).max(self.time_ns);
+            self.fault(Faults::WATCHDOG, at);
+            // The safe output acts from then on: later commands find the drive there.
+            self.last_apply_ns = at;
+            self.time_ns = at;
+        }
+    }
+
+    /// When, on the transport's clock, the watchdog expires (`None`: not armed).
+    pub fn watchdog_deadline(&self) -> Option<u64> {
+        match (self.state, self.watchdog_ns, self.last_arrival) {
+            (State::Active, Some(w), Some(t)) => Some(t + w),
+            _ => None,
+        }
+    }
+
+    /// When, on the transport's clock, the next command is expected: the earliest
+    /// arrival of a stamp seen this session, applied to the next stamp. `None` outside
+    /// a session or before its first command.
+    pub fn next_command_due(&self) -> Option<u64> {
+        match (self.state, self.last_stamp, self.arrival_offset) {
+            (State::Ready | State::Active, Some(stamp), Some(offset)) => {
+                Some((stamp as i64 + self.period_ns as i64 + offset).max(0) as u64)
+            }
+            _ => None,
+        }
+    }
+
+    /// The drive stops serving: deactivates an active device and shuts it down.
+    pub fn shutdown(&mut self) {
+        if self.state == State::Active {
+            self.deactivate();
+        }
+        self.device.shutdown();
+        self.state = State::Idle;
+        self.event(DriveEvent::Shutdown);
+    }
+
+    fn fault(&mut self, reason: Faults, at_ns: u64) {
+        self.faults |= reason;
+        if self.state == State::Active {
+            self.device.safe_stop(reason, at_ns);
+            self.event(DriveEvent::SafeStop { reason, at_ns });
+        }
+        self.state = State::Faulted;
+    }
+
+    fn device_failed(&mut self, error: DeviceError, at_ns: u64) {
+        self.device.on_error(&error);
+        if self.error.is_none() {
+            self.error = error.to_wire();
+        }
+        self.event(DriveEvent::DeviceFailed { error });
+        if self.state != State::Faulted {
+            self.fault(Faults::DEVICE, at_ns);
+        }
+        self.faults |= Faults::DEVICE;
+    }
+
+    fn activate(&mut self) -> bool {
+        match self.device.activate() {
+            Ok(()) => {
+                self.state = State::Active;
+                self.event(DriveEvent::Activated);
+                true
+            }
+            Err(e) => {
+                self.device_failed(e, self.time_ns);
+                false
+            }
+        }
+    }
+
+    fn deactivate(&mut self) {
+        self.state = State::Ready;
+        self.event(DriveEvent::Deactivated);
+        if let Err(e) = self.device.deactivate() {
+            self.device_failed(e, self.time_ns);
+        }
+    }
+
+    /// Returns (applied, limited).
+    fn write(&mut self, value: &[f64; MAX_AXES], at_ns: u64) -> (bool, bool) {
+        match self.device.write(&value[..self.axes], at_ns) {
+            Ok(w) => (true, w.limited),
+            Err(e) => {
+                self.device_failed(e, at_ns);
+                (false, false)
+            }
+        }
+    }
+
+    fn read(&mut self, at_ns: u64) {
+        self.time_ns = at_ns;
+        let mut counts = [0; MAX_AXES];
+        match self.device.read(&mut counts[..self.axes], at_ns) {
+            Ok(()) => self.counts = counts,
+            Err(e) => self.device_failed(e, at_ns),
+        }
+    }
+
+    fn feedback(&self, seq: u64, applied: bool) -> DriveFeedback {
+        let mut fb = DriveFeedback::zeroed(self.axes);
+        fb.answers_seq = seq;
+        fb.stamp_ns = self.time_ns;
+        fb.status = if applied {
+            Status::ENABLED.bits()
+        } else {
+            Status::SAFE_OUTPUT.bits()
+        };
+        fb.fault = self.faults.bits();
+        fb.counts = self.counts;
+        fb.error = self.error;
+        fb
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::device::Written;
+    use crate::handshake::tests::rotary;
+    use crate::message::{DeviceErrorKind, FLAG_ENABLE};
+
+    /// What a device was told, in order.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    pub(crate) enum Call {
+        Configure,
+        Activate,
+        Deactivate,
+        SafeStop(Faults, u64),
+        OnError,
+        Shutdown,
+        Write(f64, u64),
+        Read(u64),
+    }
+
+    /// Position integrates the output; counts are the position in thousandths. Logs
+    /// every call; can be told to fail a read.
+    #[derive(Debug, Default)]
+    pub(crate) struct Log {
+        pub(crate) calls: Vec<Call>,
+        pub(crate) x: f64,
+        u: f64,
+        t: u64,
+        pub(crate) fail_read_at: Option<u64>,
+    }
+
+    impl Log {
+        fn run_to(&mut self, at: u64) {
+            if at > self.t {
+                self.x += self.u * (at - self.t) as f64 * 1e-9;
+                self.t = at;
+            }
+        }
+    }
+
+    impl DriveDevice for Log {
+        fn configure(&mut self, _: &DriveConfig) -> Result<(), DeviceError> {
+            self.calls.push(Call::Configure);
+            Ok(())
+        }
+        fn activate(&mut self) -> Result<(), DeviceError> {
+            self.calls.push(Call::Activate);
+            Ok(())
+        }
+        fn deactivate(&mut self) -> Result<(), DeviceError> {
+            self.calls.push(Call::Deactivate);
+            self.u = 0.0;
+            Ok(())
+        }
+        fn safe_stop(&mut self, reason: Faults, at_ns: u64) {
+            self.calls.push(Call::SafeStop(reason, at_ns));
+            self.run_to(at_ns);
+            self.u = 0.0;
+        }
+        fn on_error(&mut self, _: &DeviceError) {
+            self.calls.push(Call::OnError);
+        }
+        fn shutdown(&mut self) {
+            self.calls.push(Call::Shutdown);
+        }
+        fn write(&mut self, output: &[f64], at_ns: u64) -> Result<Written, DeviceError> {
+            self.calls.push(Call::Write(output[0], at_ns));
+            self.run_to(at_ns);
+            self.u = output[0];
+            Ok(Written::default())
+        }
+        fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), DeviceError> {
+            self.calls.push(Call::Read(at_ns));
+            self.run_to(at_ns);
+            if self.fail_read_at.is_some_and(|t| at_ns >= t) {
+                return Err(DeviceError::new(DeviceErrorKind::Encoder, "read failed").on_axis(0));
+            }
+            counts[0] = (self.x * 1000.0).round() as i64 as u32;
+            Ok(())
+        }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    fn request(config: DriveConfig) -> SessionRequest {
+        SessionRequest {
+            session: 1,
+            config,
+            controller: Identity::new("test", "0"),
+        }
+    }
+
+    fn enabled(seq: u64, stamp: u64, u: f64) -> DriveCommand {
+        let mut c = DriveCommand::zeroed(seq, stamp, CommandMode::Torque, 1);
+        c.flags = FLAG_ENABLE;
+        c.value[0] = u;
+        c
+    }
+
+    fn server(watchdog: Option<u64>) -> DriveServer<Log> {
+        let mut s = DriveServer::new(Log::default(), rotary(1), Identity::new("log", "0"), watchdog)
+            .expect("valid");
+        let reply = s.on_session(&request(rotary(1)), 0);
+        assert_eq!(reply.verdict, VERDICT_ACCEPTED);
+        s
+    }
+
+    #[test]
+    fn output_is_written_once_per_command_and_held_through_a_gap() {
+        let mut s = server(None);
+        s.on_command(&enabled(1, 0, 2.0), 0);
+        // Three periods skipped: stamp 4 ms.
+        let fb = s.on_command(&enabled(2, 4 * MS, 5.0), 0);
+        s.on_command(&enabled(3, 5 * MS, 7.0), 0);
+        let writes: Vec<_> = s
+            .device()
+            .calls
+            .iter()
+            .filter(|c| matches!(c, Call::Write(..)))
+            .copied()
+            .collect();
+        assert_eq!(
+            writes,
+            [Call::Write(2.0, 0), Call::Write(5.0, 4 * MS), Call::Write(7.0, 5 * MS)]
+        );
+        // 2.0 held for 4 ms, then 5.0 for one period.
+        assert_eq!(fb.counts[0], 13);
+        assert_eq!(fb.stamp_ns, 5 * MS);
+    }
+
+    #[test]
+    fn the_watchdog_trips_on_the_supplied_clock_and_holds_until_a_new_session() {
+        let mut s = server(Some(50 * MS));
+        s.on_command(&enabled(1, 0, 1000.0), 0);
+        s.poll(40 * MS);
+        assert_eq!(s.state(), State::Active, "within the watchdog");
+        s.poll(51 * MS);
+        assert_eq!(s.state(), State::Faulted);
+        assert!(
+            s.device().calls.contains(&Call::SafeStop(Faults::WATCHDOG, 50 * MS)),
+            "{:?}",
+            s.device().calls
+        );
+        // Held 1000 for 50 ms: 50 (thousandths 50 000), then zero.
+        let late = s.on_command(&enabled(2, MS, 1000.0), 60 * MS);
+        assert!(late.faults().contains(Faults::WATCHDOG));
+        assert_eq!(late.status(), Status::SAFE_OUTPUT);
+        assert_eq!(late.counts[0], 50_000, "a late command is not applied");
+        assert_eq!(late.stamp_ns, 52 * MS, "time goes on from the trip");
+        let reply = s.on_session(&request(rotary(1)), 70 * MS);
+        assert_eq!(reply.feedback.fault, 0, "a new session clears the watchdog");
+        let fb = s.on_command(&enabled(1, 0, 1000.0), 70 * MS);
+        assert_eq!(fb.status(), Status::ENABLED);
+    }
+
+    #[test]
+    fn lifecycle_hooks_come_in_the_documented_order() {
+        let mut s = server(Some(50 * MS));
+        s.on_command(&enabled(1, 0, 1.0), 0);
+        s.on_command(&enabled(2, MS, 1.0), MS);
+        s.on_command(&DriveCommand::zeroed(3, 2 * MS, CommandMode::Torque, 1), 2 * MS);
+        s.on_command(&enabled(4, 3 * MS, 1.0), 3 * MS);
+        s.shutdown();
+        let hooks: Vec<_> = s
+            .device()
+            .calls
+            .iter()
+            .filter(|c| !matches!(c, Call::Write(..) | Call::Read(..)))
+            .copied()
+            .collect();
+        assert_eq!(
+            hooks,
+            [
+                Call::Configure,
+                Call::Activate,
+                Call::Deactivate,
+                Call::Activate,
+                Call::Deactivate,
+                Call::Shutdown
+            ]
+        );
+    }
+
+    #[test]
+    fn a_failed_read_is_a_device_fault_with_axis_and_reason() {
+        let mut s = server(None);
+        s.device_mut().fail_read_at = Some(3 * MS);
+        s.on_command(&enabled(1, 0, 1.0), 0);
+        let ok = s.on_command(&enabled(2, MS, 1.0), MS);
+        assert_eq!(ok.fault, 0);
+        let fb = s.on_command(&enabled(3, 2 * MS, 1.0), 2 * MS);
+        assert!(fb.faults().contains(Faults::DEVICE));
+        assert_eq!(fb.error.to_string(), "axis 0: encoder: read failed");
+        assert_eq!(fb.counts, ok.counts, "the last good counts");
+        let calls = &s.device().calls;
+        let n = calls.len();
+        assert_eq!(
+            &calls[n - 2..],
+            &[Call::OnError, Call::SafeStop(Faults::DEVICE, 3 * MS)]
+        );
+        let fb = s.on_command(&enabled(4, 3 * MS, 1.0), 3 * MS);
+        assert_eq!(fb.status(), Status::SAFE_OUTPUT, "faulted until a new session");
+        assert!(!s.device().calls[n..].iter().any(|c| matches!(c, Call::Write(..))));
+    }
+
+    #[test]
+    fn a_mismatched_handshake_is_refused_and_commands_get_no_session() {
+        let mut s = DriveServer::new(Log::default(), rotary(1), Identity::new("log", "0"), None)
+            .expect("valid");
+        let mut theirs = rotary(1);
+        theirs.axis[0].encoder_lines = 1024;
+        let reply = s.on_session(&request(theirs), 0);
+        assert_eq!(reply.verdict, VERDICT_MISMATCH);
+        assert_eq!(reply.config, rotary(1), "the drive answers with its own");
+        assert!(s.device().calls.is_empty(), "the device is not configured");
+        let fb = s.on_command(&enabled(1, 0, 1.0), 0);
+        assert!(fb.faults().contains(Faults::NO_SESSION));
+        assert_eq!(fb.status(), Status::SAFE_OUTPUT);
+        assert!(matches!(s.pop_event(), Some(DriveEvent::SessionRefused { .. })));
+    }
+
+    #[test]
+    fn constructors_refuse_bad_axes_and_periods() {
+        let mut c = rotary(1);
+        c.axes = 7;
+        assert!(DriveServer::new(Log::default(), c, Identity::new("x", "0"), None).is_err());
+        let mut c = rotary(1);
+        c.period_ns = 0;
+        assert!(DriveServer::new(Log::default(), c, Identity::new("x", "0"), None).is_err());
+        assert!(
+            DriveServer::new(Log::default(), rotary(1), Identity::new("x", "0"), Some(1000))
+                .is_err(),
+            "a watchdog shorter than a period"
+        );
+    }
+
+    #[test]
+    fn the_next_command_is_expected_one_period_after_the_earliest_arrival() {
+        let mut s = server(None);
+        assert_eq!(s.next_command_due(), None);
+        s.on_command(&enabled(1, 0, 0.0), 10 * MS + 30_000);
+        s.on_command(&enabled(2, MS, 0.0), 11 * MS + 10_000);
+        s.on_command(&enabled(3, 2 * MS, 0.0), 12 * MS + 50_000);
+        assert_eq!(s.next_command_due(), Some(13 * MS + 10_000));
+    }
+}
