@@ -40,7 +40,6 @@ fn law_and_in_process_exchange_allocate_nothing() {
             ],
         );
         let mut ctl = in_process(&p);
-        ctl.start().expect("handshake");
         let (n, ok) = count(|| (0..20_000).all(|_| ctl.cycle(&NoClock).is_ok()));
         assert!(ok);
         assert_eq!(n, 0, "{name}/{law}: {n} allocations in 20 000 cycles");
@@ -62,7 +61,6 @@ fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
         Recorder::start(&path, layout, 1 << 12, Overflow::DropAndCount).expect("recorder");
     let stop = AtomicBool::new(false);
     let mut timing = TimingStats::default();
-    ctl.start().expect("handshake");
     let cycles = 3000;
     let pacing = Pacing::Realtime {
         period_ns: 1_000_000,

@@ -3,10 +3,8 @@
 //! runs it, and the TDC stability bound along the run.
 
 use config::{Preset, Source};
-use controller::cycle::{Controller, NoClock, TrackingStats};
+use controller::cycle::{NoClock, TrackingStats};
 use controller::trajectory::Trajectory;
-use hal::InProcess;
-use plant_sim::SimPlant;
 use plant_sim::arm::ArmModel;
 
 /// Table 3 (TDC column): the paper's largest errors per joint, degrees.
@@ -19,9 +17,7 @@ fn preset(law: &str) -> Preset {
 
 /// Runs the preset's full duration; returns the statistics and the measured positions.
 fn run(p: &Preset) -> (TrackingStats, Vec<[f64; 3]>) {
-    let plant = SimPlant::from_preset(p).expect("simulated plant");
-    let mut ctl = Controller::new(p, InProcess::new(plant, p.controller.period_s));
-    ctl.start().expect("handshake");
+    let mut ctl = tdc_tests::in_process(p);
     let cycles = (p.controller.duration_s / p.controller.period_s).round() as usize;
     let mut path = Vec::with_capacity(cycles);
     for _ in 0..cycles {

@@ -7,12 +7,13 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use hal::ipc::{Pacing, ServeSettings};
+use hal::conformance::Rig;
+use hal::ipc::Pacing;
 use hal::message::FLAG_ENABLE;
 use hal::{CommandMode, DriveBackend, DriveCommand, DriveDevice};
 use iceoryx2::prelude::*;
 use tdc_tests::counting::{self, Counting, count};
-use tdc_tests::rig::{DriveThread, Integrator, IpcRig, Rig, unique_prefix};
+use tdc_tests::rig::{DriveThread, Integrator, IpcRig, unique_prefix};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -78,10 +79,9 @@ fn enabled(seq: u64) -> DriveCommand {
 #[test]
 fn the_controller_end_allocates_only_inside_iceoryx2_send() {
     let per_send = bare_send_heap_calls("controller");
-    let mut rig = IpcRig::new("alloc-controller", 1);
-    rig.backend()
-        .exchange(&DriveCommand::sync(0, CommandMode::Torque, 1))
-        .expect("sync");
+    let mut rig = IpcRig::new("alloc-controller", Integrator::default, 1, Pacing::Lockstep);
+    let request = hal::conformance::request(&rig, 1);
+    rig.backend().open_session(&request).expect("handshake");
     for seq in 1..=WARMUP {
         rig.backend().exchange(&enabled(seq)).expect("warm-up");
     }
@@ -97,59 +97,80 @@ fn the_controller_end_allocates_only_inside_iceoryx2_send() {
 #[derive(Debug)]
 struct Counted {
     inner: Integrator,
-    advances: u64,
+    writes: u64,
     from: u64,
     to: u64,
     calls: Arc<AtomicU64>,
 }
 
 impl DriveDevice for Counted {
-    fn axes(&self) -> usize {
-        self.inner.axes()
+    fn configure(&mut self, config: &hal::DriveConfig) -> Result<(), hal::DeviceError> {
+        self.inner.configure(config)
     }
-    fn mode(&self) -> CommandMode {
-        self.inner.mode()
+    fn safe_stop(&mut self, reason: hal::Faults, at_ns: u64) {
+        self.inner.safe_stop(reason, at_ns);
     }
-    fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
-        self.advances += 1;
-        if self.advances == self.from {
+    fn write(&mut self, output: &[f64], at_ns: u64) -> Result<hal::Written, hal::DeviceError> {
+        self.writes += 1;
+        if self.writes == self.from {
             counting::arm();
         }
-        if self.advances == self.to {
+        if self.writes == self.to {
             let (allocs, frees) = counting::disarm();
             self.calls.store(allocs + frees, Ordering::Relaxed);
         }
-        self.inner.advance(output, dt_s)
+        self.inner.write(output, at_ns)
     }
-    fn sample(&mut self, counts: &mut [u32]) {
-        self.inner.sample(counts);
+    fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), hal::DeviceError> {
+        self.inner.read(counts, at_ns)
     }
 }
 
-#[test]
-fn the_drive_end_allocates_only_inside_iceoryx2_send() {
-    let per_send = bare_send_heap_calls("drive");
-    let config = hal::ipc::IpcConfig::new(&unique_prefix("alloc-drive"));
+/// The serve loop, in either pacing: N whole turns between two writes allocate only
+/// what iceoryx2's send does.
+fn drive_end_allocations(pacing: Pacing, name: &str) {
+    let per_send = bare_send_heap_calls(name);
+    let config = hal::ipc::IpcConfig::new(&unique_prefix(name));
     let calls = Arc::new(AtomicU64::new(u64::MAX));
     let device = Counted {
-        inner: Integrator::new(1),
-        advances: 0,
+        inner: Integrator::default(),
+        writes: 0,
         from: WARMUP,
         to: WARMUP + N,
         calls: Arc::clone(&calls),
     };
-    let drive = DriveThread::start(&config, device, ServeSettings::new(Pacing::Lockstep, None));
+    let server = hal::DriveServer::new(
+        device,
+        hal::conformance::rig_config(1),
+        hal::conformance::rig_identity(),
+        Some(10_000_000_000),
+    )
+    .expect("server");
+    let drive = DriveThread::start(&config, server, pacing);
     let timeout = std::time::Duration::from_secs(10);
-    let mut end =
-        hal::ipc::ControllerEnd::open(&config, 1, timeout, timeout).expect("controller end");
+    let mut end = hal::ipc::ControllerEnd::open(&config, timeout, timeout).expect("controller end");
     end.wait_for_drive(|| true).expect("drive");
-    end.exchange(&DriveCommand::sync(0, CommandMode::Torque, 1))
-        .expect("sync");
+    let request = hal::SessionRequest {
+        session: 1,
+        config: hal::conformance::rig_config(1),
+        controller: hal::conformance::rig_identity(),
+    };
+    end.open_session(&request).expect("handshake");
     for seq in 1..=WARMUP + N + 1 {
         end.exchange(&enabled(seq)).expect("exchange");
     }
     drop(end);
     drive.stop();
-    // From the `from`-th command's advance to the `to`-th's: N whole serve-loop turns.
-    assert_eq!(calls.load(Ordering::Relaxed), N * per_send);
+    // From the `from`-th command's write to the `to`-th's: N whole serve-loop turns.
+    assert_eq!(calls.load(Ordering::Relaxed), N * per_send, "{name}");
+}
+
+#[test]
+fn the_drive_end_allocates_only_inside_iceoryx2_send() {
+    drive_end_allocations(Pacing::Lockstep, "alloc-drive");
+}
+
+#[test]
+fn the_realtime_drive_end_allocates_only_inside_iceoryx2_send() {
+    drive_end_allocations(Pacing::Realtime, "alloc-drive-rt");
 }

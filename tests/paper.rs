@@ -143,13 +143,12 @@ fn a_stuck_plant_really_sticks_under_stiction() {
     let p = preset("jtm10", &[]);
     let counts = |volts: f64| {
         let mut plant = SimPlant::from_preset(&p).expect("plant");
+        plant.configure(&p.drive_config()).expect("configure");
         let mut before = [0u32; 1];
-        plant.sample(&mut before);
-        for _ in 0..2000 {
-            plant.advance(&[volts], 1e-3);
-        }
+        plant.read(&mut before, 0).expect("read");
+        plant.write(&[volts], 0).expect("write");
         let mut after = [0u32; 1];
-        plant.sample(&mut after);
+        plant.read(&mut after, 2_000_000_000).expect("read");
         after[0].wrapping_sub(before[0]) as i32
     };
     assert_eq!(counts(3.3), 0);
@@ -179,7 +178,6 @@ fn regression_an_overrun_skip_does_not_kick_the_command() {
     // limit and back. Now the law holds its estimates until fresh samples exist.
     let p = preset("pendulum", &[]);
     let mut ctl = tdc_tests::in_process(&p);
-    ctl.start().expect("handshake");
     let mut before = 0.0f64;
     let mut after = 0.0f64;
     for k in 0..3000 {

@@ -63,7 +63,6 @@ fn run(
     let (mut sink, recorder) = Recorder::start(path, layout, capacity, overflow).expect("recorder");
     let stop = AtomicBool::new(false);
     let mut timing = TimingStats::default();
-    ctl.start().expect("handshake");
     let ending = runtime::run(
         &mut ctl,
         cycles,

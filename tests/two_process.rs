@@ -118,7 +118,18 @@ fn spawn_plant_runs_the_whole_system_and_prints_the_table() {
     assert!(table.contains("joint1"), "{table}");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("plant-sim stopped"), "{stderr}");
-    assert!(stderr.contains("stopped: services released"), "{stderr}");
+    assert!(stderr.contains("services released"), "{stderr}");
+    assert!(stderr.contains("session agreed"), "{stderr}");
+    // The drive's lifecycle on start and stop, in the documented order.
+    let hooks: Vec<&str> = stderr
+        .lines()
+        .filter_map(|l| l.split("lifecycle: ").nth(1))
+        .collect();
+    assert_eq!(
+        hooks,
+        ["configure", "activate", "deactivate", "shutdown"],
+        "{stderr}"
+    );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
     assert_eq!(json["backend"], "iceoryx2");
@@ -259,11 +270,17 @@ fn a_killed_drive_is_peer_gone_and_a_restarted_one_serves_again() {
         p
     };
     let plant = start_plant();
-    let mut end = ControllerEnd::open(&config, 1, Duration::from_secs(5), PATIENCE).expect("open");
+    let mut end = ControllerEnd::open(&config, Duration::from_secs(5), PATIENCE).expect("open");
     end.wait_for_drive(|| true).expect("drive");
+    let request = hal::SessionRequest {
+        session: 1,
+        config: tdc_tests::preset("pendulum", &[]).drive_config(),
+        controller: controller::cycle::identity(),
+    };
+    let reply = end.open_session(&request).expect("handshake");
+    assert_eq!(reply.verdict, hal::message::VERDICT_ACCEPTED);
+    assert_eq!(reply.drive.name(), "plant-sim");
     let mut seq = 0;
-    end.exchange(&DriveCommand::sync(seq, CommandMode::Torque, 1))
-        .expect("sync");
     let command = |seq: u64| {
         let mut c = DriveCommand::zeroed(seq, seq * 1_000_000, CommandMode::Torque, 1);
         c.flags = FLAG_ENABLE;
@@ -286,10 +303,8 @@ fn a_killed_drive_is_peer_gone_and_a_restarted_one_serves_again() {
     // A restarted drive takes over the dead one's place.
     let plant = start_plant();
     end.wait_for_drive(|| true).expect("drive again");
-    let fb = end
-        .exchange(&DriveCommand::sync(seq, CommandMode::Torque, 1))
-        .expect("sync again");
-    assert_eq!(fb.fault, 0);
+    let reply = end.open_session(&request).expect("handshake again");
+    assert_eq!(reply.feedback.fault, 0);
     seq += 1;
     assert_eq!(
         end.exchange(&command(seq))

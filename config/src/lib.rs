@@ -111,6 +111,8 @@ pub struct AxisParams {
     pub kind: AxisKind,
     pub encoder: EncoderSpec,
     pub command_limit: f64,
+    /// The axis as the drive handshake carries it (`encoder` is derived from it).
+    pub wire: hal::AxisConfig,
 }
 
 impl AxisParams {
@@ -272,6 +274,15 @@ pub struct PlantParams {
     pub noise_counts: f64,
     pub initial_position: [f64; MAX_AXES],
     pub friction: [FrictionParams; MAX_AXES],
+    pub inject: Option<Injection>,
+}
+
+/// A device error the simulated drive injects: the encoder read of `axis` fails from
+/// simulated time `at_s` on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Injection {
+    pub read_fail_axis: usize,
+    pub read_fail_at_s: f64,
 }
 
 /// A validated preset: everything a run needs, `Copy`, no heap.
@@ -298,6 +309,58 @@ impl Preset {
     pub fn axes(&self) -> usize {
         self.drive.axes
     }
+
+    /// The drive-relevant part of this preset, as both ends of the drive boundary must
+    /// agree on it: period, mode, axes with their encoders and limits, and a digest.
+    pub fn drive_config(&self) -> hal::DriveConfig {
+        let mut axis = [hal::AxisConfig::ZERO; MAX_AXES];
+        for (i, a) in axis.iter_mut().enumerate().take(self.axes()) {
+            *a = self.drive.axis[i].wire;
+        }
+        let mut config = hal::DriveConfig {
+            protocol: hal::message::PROTOCOL_VERSION,
+            axes: self.axes() as u32,
+            mode: self.drive.mode as u32,
+            reserved: 0,
+            period_ns: (self.controller.period_s * 1e9).round() as u64,
+            digest: 0,
+            axis,
+        };
+        config.digest = drive_digest(&config);
+        config
+    }
+}
+
+/// SHA-256 (first 8 bytes) of a canonical text of the drive-relevant values: one
+/// `key=value` line per field, in the preset's keys and units.
+fn drive_digest(config: &hal::DriveConfig) -> u64 {
+    use sha2::Digest as _;
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    let _ = writeln!(text, "protocol={}", config.protocol);
+    let _ = writeln!(text, "controller.period_ns={}", config.period_ns);
+    let _ = writeln!(text, "drive.mode={}", config.mode);
+    for (i, a) in config.axes().iter().enumerate() {
+        let _ = writeln!(
+            text,
+            "drive.axis[{i}]: name={:?} encoder={} lines={} quadrature={} counter_bits={} \
+             gear_ratio={:e} resolution_m={:e} sign={:e} offset={:e} command_limit={:e}",
+            a.name(),
+            a.encoder,
+            a.encoder_lines,
+            a.quadrature,
+            a.counter_bits,
+            a.gear_ratio,
+            a.resolution_m,
+            a.sign,
+            a.offset,
+            a.command_limit
+        );
+    }
+    let hash = sha2::Sha256::digest(text.as_bytes());
+    let mut first = [0u8; 8];
+    first.copy_from_slice(&hash[..8]);
+    u64::from_be_bytes(first)
 }
 
 /// Where a preset's text comes from.

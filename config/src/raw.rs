@@ -121,6 +121,18 @@ pub struct RawPlant {
     pub jtm10: Option<RawJtm10>,
     pub rrr_arm: Option<RawRrrArm>,
     pub friction: Vec<RawFriction>,
+    /// Faults the simulated drive injects (tests and drills); none by default.
+    pub inject: Option<RawInject>,
+}
+
+/// `[plant.inject]`: a device error the simulated drive reports, for fault drills.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawInject {
+    /// The axis whose encoder read fails.
+    pub read_fail_axis: usize,
+    /// From this simulated time on, s.
+    pub read_fail_at_s: f64,
 }
 
 /// The 3-DOF spatial arm (model "rrr-arm"): three geared revolute joints.

@@ -87,6 +87,7 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
         kind: AxisKind::Rotary,
         encoder: EncoderSpec::linear(1.0),
         command_limit: 0.0,
+        wire: hal::AxisConfig::ZERO,
     }; MAX_AXES];
     for (i, a) in raw.drive.axis.iter().enumerate() {
         let key = |k: &str| format!("drive.axis[{i}].{k}");
@@ -162,11 +163,33 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
         }
         encoder.counter_bits = a.counter_bits;
         let command_limit = c.positive(&key("command_limit"), a.command_limit)?;
+        let rotary = kind == AxisKind::Rotary;
+        let wire = hal::AxisConfig {
+            name: fixed_name(&a.name),
+            encoder: if rotary {
+                hal::message::ENCODER_ROTARY
+            } else {
+                hal::message::ENCODER_LINEAR
+            },
+            encoder_lines: if rotary { a.encoder_lines.unwrap_or(0) } else { 0 },
+            quadrature: if rotary { 4 } else { 0 },
+            counter_bits: encoder.counter_bits,
+            gear_ratio: if rotary { a.gear_ratio.unwrap_or(0.0) } else { 0.0 },
+            resolution_m: if rotary {
+                0.0
+            } else {
+                a.encoder_resolution_m.unwrap_or(0.0)
+            },
+            sign: encoder.sign,
+            offset: encoder.offset,
+            command_limit,
+        };
         axis[i] = AxisParams {
             name: fixed_name(&a.name),
             kind,
-            encoder,
+            encoder: wire.encoder_spec(),
             command_limit,
+            wire,
         };
     }
     for (i, a) in axis[..axes].iter().enumerate() {
@@ -440,6 +463,25 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
             noise_counts,
             initial_position,
             friction,
+            inject: match &p.inject {
+                None => None,
+                Some(i) => {
+                    if i.read_fail_axis >= axes {
+                        return Err(c.fail(
+                            "plant.inject.read_fail_axis",
+                            i.read_fail_axis,
+                            &format!("must be an axis index, 0 to {}", axes - 1),
+                        ));
+                    }
+                    Some(crate::Injection {
+                        read_fail_axis: i.read_fail_axis,
+                        read_fail_at_s: c.non_negative(
+                            "plant.inject.read_fail_at_s",
+                            i.read_fail_at_s,
+                        )?,
+                    })
+                }
+            },
         },
         runtime: crate::runtime::validate(&raw.runtime, file)?,
     })

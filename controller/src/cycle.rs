@@ -7,18 +7,22 @@
 //! reproducible). Nothing here allocates.
 
 use config::{AxisKind, Preset};
-use hal::message::{FAULT_LIMITED, FLAG_ENABLE};
+use hal::message::{
+    FLAG_ENABLE, VERDICT_ACCEPTED, VERDICT_DEVICE_ERROR, WireDeviceError,
+};
 use hal::{
-    CommandMode, DriveBackend, DriveCommand, DriveFeedback, EncoderDecoder, HalError, MAX_AXES,
+    CommandMode, DriveBackend, DriveCommand, DriveFeedback, EncoderDecoder, Faults, HalError,
+    Identity, MAX_AXES, SessionRequest,
 };
 
 use crate::law::{LawOutput, TdcLaw};
 use crate::trajectory::Trajectory;
 
 /// A monotonic clock in ns, for timing only.
-pub trait Clock {
-    fn now_ns(&self) -> u64;
-}
+pub use hal::Clock;
+
+/// Kept for callers that name the verdict.
+pub use hal::message::VERDICT_MISMATCH;
 
 /// No clock: every reading is zero.
 #[derive(Debug, Clone, Copy, Default)]
@@ -66,8 +70,40 @@ pub struct CycleRecord {
 pub enum RunError {
     #[error("cycle {cycle}: drive exchange failed: {error}")]
     Hal { cycle: u64, error: HalError },
-    #[error("cycle {cycle}: drive reports fault bits {bits:#x}")]
-    DriveFault { cycle: u64, bits: u32 },
+    #[error("cycle {cycle}: drive fault: {faults}{}", device_detail(error))]
+    DriveFault {
+        cycle: u64,
+        faults: Faults,
+        error: WireDeviceError,
+    },
+}
+
+fn device_detail(error: &WireDeviceError) -> String {
+    if error.is_none() {
+        String::new()
+    } else {
+        format!(" ({error})")
+    }
+}
+
+/// Why a controller could not begin a session with its drive. Start-up only.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StartError {
+    #[error("handshake with the {peer} failed: {error}")]
+    Hal { peer: String, error: HalError },
+    /// The configurations differ: one clause per field, both values.
+    #[error("{0}")]
+    Mismatch(String),
+    #[error("the {peer} refused the session without naming a difference (verdict {verdict})")]
+    Refused { peer: String, verdict: u32 },
+    #[error("the {peer} could not configure its device: {error}")]
+    Device { peer: String, error: WireDeviceError },
+    #[error("the {peer} reports faults at the handshake: {faults}{}", device_detail(error))]
+    Fault {
+        peer: String,
+        faults: Faults,
+        error: WireDeviceError,
+    },
 }
 
 /// Per-joint tracking figures, accumulated without allocation.
@@ -144,11 +180,79 @@ pub struct Controller<B> {
     cycle: u64,
     position: [f64; MAX_AXES],
     stats: TrackingStats,
-    started: bool,
+    drive: Identity,
+}
+
+/// The identity this controller sends at the handshake.
+pub fn identity() -> Identity {
+    Identity::new("tdc controller", env!("CARGO_PKG_VERSION"))
 }
 
 impl<B: DriveBackend> Controller<B> {
-    pub fn new(preset: &Preset, backend: B) -> Self {
+    /// Begins a session with the drive behind `backend`: sends the preset's drive
+    /// configuration, refuses any difference the drive reports (naming each field and
+    /// both values), and takes the drive's unmoved first positions. Only a connected
+    /// controller has a [`cycle`](Self::cycle).
+    pub fn connect(preset: &Preset, mut backend: B) -> Result<Self, StartError> {
+        let config = preset.drive_config();
+        let request = SessionRequest {
+            session: session_id(),
+            config,
+            controller: identity(),
+        };
+        let peer = backend.peer().to_owned();
+        let reply = backend
+            .open_session(&request)
+            .map_err(|error| StartError::Hal {
+                peer: peer.clone(),
+                error,
+            })?;
+        // Compared here too: a drive that accepts anything is still caught.
+        let diffs = hal::handshake::differences(&config, &reply.config);
+        if !diffs.is_empty() {
+            return Err(StartError::Mismatch(hal::handshake::describe(
+                &peer,
+                "this controller",
+                &diffs,
+            )));
+        }
+        match reply.verdict {
+            VERDICT_ACCEPTED => {}
+            VERDICT_DEVICE_ERROR => {
+                return Err(StartError::Device {
+                    peer,
+                    error: reply.feedback.error,
+                });
+            }
+            _ => {
+                return Err(StartError::Refused {
+                    peer,
+                    verdict: reply.verdict,
+                });
+            }
+        }
+        let faults = reply.feedback.faults().stopping();
+        if !faults.is_empty() {
+            return Err(StartError::Fault {
+                peer,
+                faults,
+                error: reply.feedback.error,
+            });
+        }
+        let mut ctl = Self::new(preset, backend, reply.drive);
+        for i in 0..ctl.axes {
+            ctl.position[i] = ctl.decoder[i].decode(reply.feedback.counts[i]);
+        }
+        ctl.law.reset(&[0.0; MAX_AXES]);
+        Ok(ctl)
+    }
+
+    /// The drive's identity, from the handshake.
+    pub fn drive(&self) -> &Identity {
+        &self.drive
+    }
+
+    fn new(preset: &Preset, backend: B, drive: Identity) -> Self {
         let axes = preset.axes();
         let mut limit = [0.0; MAX_AXES];
         let mut decoder = [EncoderDecoder::new(hal::EncoderSpec::linear(1.0)); MAX_AXES];
@@ -172,7 +276,7 @@ impl<B: DriveBackend> Controller<B> {
                 evaluate_from_s: preset.controller.evaluate_from_s,
                 ..TrackingStats::default()
             },
-            started: false,
+            drive,
         }
     }
 
@@ -197,28 +301,16 @@ impl<B: DriveBackend> Controller<B> {
         &self.position
     }
 
-    /// Start-up handshake: a sync command that the drive answers without moving, giving
-    /// the first positions.
-    pub fn start(&mut self) -> Result<(), RunError> {
-        let cmd = DriveCommand::sync(self.seq, self.mode, self.axes);
-        let fb = self
-            .backend
-            .exchange(&cmd)
-            .map_err(|error| RunError::Hal { cycle: 0, error })?;
-        self.take_feedback(&fb)?;
-        self.law.reset(&[0.0; MAX_AXES]);
-        self.started = true;
-        Ok(())
-    }
-
     fn take_feedback(&mut self, fb: &DriveFeedback) -> Result<(), RunError> {
         for i in 0..self.axes {
             self.position[i] = self.decoder[i].decode(fb.counts[i]);
         }
-        if fb.fault & !FAULT_LIMITED != 0 {
+        let faults = fb.faults().stopping();
+        if !faults.is_empty() {
             return Err(RunError::DriveFault {
                 cycle: self.cycle,
-                bits: fb.fault,
+                faults,
+                error: fb.error,
             });
         }
         Ok(())
@@ -227,7 +319,6 @@ impl<B: DriveBackend> Controller<B> {
     /// One full cycle: the law at t = k·L on θ(k), then the exchange that applies the
     /// command for the next period and returns θ(k+1).
     pub fn cycle<C: Clock>(&mut self, clock: &C) -> Result<CycleRecord, RunError> {
-        debug_assert!(self.started, "Controller::start first");
         let t0 = clock.now_ns();
         let t = self.cycle as f64 * self.period_s;
         let reference = self.trajectory.at(t);
@@ -277,6 +368,11 @@ impl<B: DriveBackend> Controller<B> {
         let cmd = DriveCommand::zeroed(self.seq, self.cycle * self.period_ns, self.mode, self.axes);
         self.backend.exchange(&cmd).map(|_| ())
     }
+}
+
+/// A session id unlikely to repeat: process id and the time of the handshake.
+fn session_id() -> u64 {
+    (u64::from(std::process::id()) << 40) ^ hal::clock::monotonic_ns()
 }
 
 /// Display unit and factor for a preset's axes.

@@ -15,7 +15,7 @@ use std::time::Duration;
 use clap::Parser;
 use config::runtime::{BackendKind, Mode, Overrun};
 use config::{ConfigError, Preset};
-use controller::cycle::{Controller, TrackingStats};
+use controller::cycle::{Controller, StartError, TrackingStats};
 use controller::recorder::{Layout, Overflow, RecordSink, Recorder};
 use controller::report::{RecordingSummary, Summary};
 use controller::rt::{self, RtSettings};
@@ -67,6 +67,8 @@ enum AppError {
     Rt(#[from] rt::RtError),
     #[error(transparent)]
     Run(#[from] controller::RunError),
+    #[error(transparent)]
+    Session(#[from] StartError),
     #[error("cycle {cycle}: overrun by {late_ns} ns with runtime.overrun = \"stop\"")]
     Overrun { cycle: u64, late_ns: u64 },
 }
@@ -106,28 +108,23 @@ fn open_backend(
 ) -> Result<Backend, AppError> {
     match preset.runtime.backend {
         BackendKind::InProcess => {
-            let plant = SimPlant::from_preset(preset).map_err(|_| {
-                AppError::Startup(format!(
-                    "plant model of preset {} cannot be simulated",
-                    preset.name()
-                ))
+            // The simulated drive's watchdog in real time, on the same rule as
+            // plant-sim's: a stall of the loop longer than it ends in the safe output,
+            // as with a real drive.
+            let watchdog = match preset.runtime.mode {
+                Mode::Realtime => preset.runtime.watchdog_s,
+                Mode::Lockstep => None,
+            };
+            let server = SimPlant::server(preset, watchdog).map_err(|e| {
+                AppError::Startup(format!("preset {}: simulated drive: {e}", preset.name()))
             })?;
-            let mut backend = InProcess::new(plant, preset.controller.period_s);
-            if preset.runtime.mode == Mode::Realtime {
-                // The simulated drive's watchdog, on the commands' stamps: a stall of the
-                // loop longer than it ends in the safe output, as with a real drive.
-                backend
-                    .server_mut()
-                    .set_gap_watchdog(preset.runtime.watchdog_s);
-            }
-            Ok(Box::new(backend))
+            Ok(Box::new(InProcess::new(server)))
         }
         #[cfg(feature = "iceoryx2")]
         BackendKind::Iceoryx2 => {
             use hal::ipc::{ControllerEnd, IpcConfig};
             let end = ControllerEnd::open(
                 &IpcConfig::new(preset.runtime.service_prefix()),
-                preset.axes(),
                 Duration::from_secs_f64(preset.runtime.exchange_timeout_s),
                 startup_timeout,
             )
@@ -370,7 +367,8 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
                 }
             };
             let backend = open_backend(&preset, startup_timeout, &mut keep_waiting)?;
-            let mut ctl = Controller::new(&preset, backend);
+            let mut ctl = Controller::connect(&preset, backend)?;
+            tracing::info!(drive = %ctl.drive(), "session agreed");
             let mut _rt_guard = None;
             if realtime {
                 match rt::apply(&rt_settings) {
@@ -386,7 +384,6 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
             }
             drop(preflight_tx);
             let mut timing = TimingStats::default();
-            ctl.start()?;
             let ending = runtime::run(&mut ctl, cycles, pacing, sink.as_mut(), &stop, &mut timing);
             let stop_error = ctl.stop().err();
             Ok(LoopResult {

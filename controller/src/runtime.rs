@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hal::DriveBackend;
 
-use crate::cycle::{Clock, Controller, NoClock, RunError};
+use crate::cycle::{Controller, NoClock, RunError};
 use crate::recorder::RecordSink;
 use crate::timing::TimingStats;
 
@@ -54,49 +54,9 @@ pub enum Ending {
     Failed(RunError),
 }
 
-/// `CLOCK_MONOTONIC` in ns.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct MonotonicClock;
+pub use hal::clock::{MonotonicClock, monotonic_ns, sleep_until_ns};
 
-impl Clock for MonotonicClock {
-    fn now_ns(&self) -> u64 {
-        monotonic_ns()
-    }
-}
-
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-/// Sleeps until the absolute `CLOCK_MONOTONIC` time `deadline_ns`.
-pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: a plain syscall on a timespec we own; no out-pointer with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        if rc != libc::EINTR {
-            return;
-        }
-    }
-}
-
-/// Runs up to `cycles` cycles (the controller must be started). Never allocates.
+/// Runs up to `cycles` cycles of a connected controller. Never allocates.
 pub fn run<B: DriveBackend>(
     ctl: &mut Controller<B>,
     cycles: u64,

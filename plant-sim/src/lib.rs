@@ -17,8 +17,9 @@ pub mod arm;
 pub mod friction;
 pub mod one_dof;
 
-use config::{ARM_JOINTS, FrictionParams, PlantModel, Preset};
-use hal::{CommandMode, DriveDevice, EncoderSpec, MAX_AXES};
+use config::{ARM_JOINTS, FrictionParams, Injection, PlantModel, Preset};
+use hal::message::{DeviceErrorKind, Faults};
+use hal::{DeviceError, DriveConfig, DriveDevice, EncoderSpec, MAX_AXES, Written};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -39,18 +40,42 @@ enum Dynamics {
 pub struct SimPlant {
     dynamics: Dynamics,
     axes: usize,
-    mode: CommandMode,
     encoder: [EncoderSpec; MAX_AXES],
     limit: [f64; MAX_AXES],
     substep_s: f64,
     noise_counts: f64,
     rng: Pcg64Mcg,
     time_s: f64,
+    /// Drive time the world has been integrated to, ns.
+    time_ns: u64,
+    /// The output held since the last write.
+    output: [f64; MAX_AXES],
+    inject: Option<Injection>,
 }
 
 /// Why a preset cannot be simulated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct UnsupportedModel;
+
+/// Why a simulated drive cannot be served.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SimError {
+    /// The preset's plant model cannot be simulated.
+    Unsupported,
+    /// The drive configuration (or watchdog) is refused.
+    Config(hal::handshake::ConfigInvalid),
+}
+
+impl core::fmt::Display for SimError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Unsupported => f.write_str("the plant model cannot be simulated"),
+            Self::Config(e) => e.fmt(f),
+        }
+    }
+}
+
+impl std::error::Error for SimError {}
 
 impl SimPlant {
     /// Builds the plant a validated preset describes, at its initial position, at rest.
@@ -81,13 +106,15 @@ impl SimPlant {
         Ok(Self {
             dynamics,
             axes,
-            mode: preset.drive.mode,
             encoder,
             limit,
             substep_s: p.substep_s,
             noise_counts: p.noise_counts,
             rng: Pcg64Mcg::seed_from_u64(p.seed),
             time_s: 0.0,
+            time_ns: 0,
+            output: [0.0; MAX_AXES],
+            inject: p.inject,
         })
     }
 
@@ -105,6 +132,22 @@ impl SimPlant {
             Dynamics::OneDof(d) => out[0] = d.velocity,
             Dynamics::Arm(a) => out[..ARM_JOINTS].copy_from_slice(a.velocity.as_slice()),
         }
+    }
+
+    /// A drive server for this plant on the preset's drive configuration, with the
+    /// preset's real-time watchdog if `watchdog` (`runtime.watchdog_ms`; `None`: off).
+    pub fn server(
+        preset: &Preset,
+        watchdog: Option<f64>,
+    ) -> Result<hal::DriveServer<Self>, SimError> {
+        let plant = Self::from_preset(preset).map_err(|_| SimError::Unsupported)?;
+        hal::DriveServer::new(
+            plant,
+            preset.drive_config(),
+            hal::Identity::new("plant-sim", env!("CARGO_PKG_VERSION")),
+            watchdog.map(|w| (w * 1e9).round() as u64),
+        )
+        .map_err(SimError::Config)
     }
 
     /// Simulated time, s.
@@ -126,26 +169,19 @@ impl SimPlant {
     }
 }
 
-impl DriveDevice for SimPlant {
-    fn axes(&self) -> usize {
-        self.axes
-    }
-
-    fn mode(&self) -> CommandMode {
-        self.mode
-    }
-
-    fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
-        let mut u = [0.0; MAX_AXES];
-        let mut limited = false;
-        for i in 0..self.axes {
-            u[i] = output[i].clamp(-self.limit[i], self.limit[i]);
-            limited |= u[i] != output[i];
+impl SimPlant {
+    /// Integrates the world from its time to drive time `at_ns` under the held output.
+    /// Whole substeps only, bounded to one second so that a long stall cannot hang
+    /// the drive.
+    fn run_to(&mut self, at_ns: u64) {
+        if at_ns <= self.time_ns {
+            return;
         }
-        // Whole substeps only; a realtime caller's odd interval is rounded to them and
-        // bounded to one second so that a long stall cannot hang the drive.
+        let dt_s = (at_ns - self.time_ns) as f64 * 1e-9;
+        self.time_ns = at_ns;
         let steps = ((dt_s / self.substep_s).round() as u64).min((1.0 / self.substep_s) as u64);
         let h = self.substep_s;
+        let u = self.output;
         match &mut self.dynamics {
             Dynamics::OneDof(d) => {
                 for _ in 0..steps {
@@ -161,10 +197,50 @@ impl DriveDevice for SimPlant {
             }
         }
         self.time_s += steps as f64 * h;
-        limited
+    }
+}
+
+impl DriveDevice for SimPlant {
+    fn configure(&mut self, config: &DriveConfig) -> Result<(), DeviceError> {
+        // The server has compared `config` with the preset's; a simulator takes it.
+        if config.axes as usize != self.axes {
+            return Err(DeviceError::new(
+                DeviceErrorKind::Config,
+                "axis count differs from the simulated plant's",
+            ));
+        }
+        self.output = [0.0; MAX_AXES];
+        Ok(())
     }
 
-    fn sample(&mut self, counts: &mut [u32]) {
+    fn deactivate(&mut self) -> Result<(), DeviceError> {
+        self.output = [0.0; MAX_AXES];
+        Ok(())
+    }
+
+    fn safe_stop(&mut self, _reason: Faults, at_ns: u64) {
+        self.run_to(at_ns);
+        self.output = [0.0; MAX_AXES];
+    }
+
+    fn write(&mut self, output: &[f64], at_ns: u64) -> Result<Written, DeviceError> {
+        self.run_to(at_ns);
+        let mut limited = false;
+        for i in 0..self.axes {
+            self.output[i] = output[i].clamp(-self.limit[i], self.limit[i]);
+            limited |= self.output[i] != output[i];
+        }
+        Ok(Written { limited })
+    }
+
+    fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), DeviceError> {
+        self.run_to(at_ns);
+        if let Some(inject) = self.inject
+            && self.time_s >= inject.read_fail_at_s
+        {
+            return Err(DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
+                .on_axis(inject.read_fail_axis));
+        }
         let mut x = [0.0; MAX_AXES];
         self.position(&mut x);
         for i in 0..self.axes {
@@ -176,5 +252,6 @@ impl DriveDevice for SimPlant {
             }
             counts[i] = spec.raw_of(spec.counts_at(xi));
         }
+        Ok(())
     }
 }

@@ -4,12 +4,18 @@
 //! ```text
 //! plant-sim [--config PRESET.toml | --preset NAME] [--set KEY=VALUE]...
 //!           [--service-prefix P] [--mode lockstep|realtime] [--watchdog-ms MS]
+//!           [--device sim|mock [--mock-gain G] [--mock-lag-ms MS]]
 //! ```
 //!
 //! Everything that comes from outside is validated: the preset and its overrides by
-//! `config::load` (the same rules as the controller's), every command by
-//! `hal::DeviceServer` (a malformed one is answered with the safe output and a fault).
-//! Ctrl-C or SIGTERM stops it: it releases its services and exits 0.
+//! `config::load` (the same rules as the controller's), every handshake and command by
+//! `hal::DriveServer` (a controller whose drive configuration differs is refused, naming
+//! the field; a malformed command is answered with the safe output and a fault).
+//! `--device mock` serves `hal::MockDrive` (no physics) on the preset's drive
+//! configuration instead of the simulated plant. The drive's lifecycle (`configure`,
+//! `activate`, `deactivate`, `safe stop`, `error`, `shutdown`) is logged by a logger
+//! thread, never by the serving thread. Ctrl-C or SIGTERM stops it: it shuts the device
+//! down, releases its services and exits 0.
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -19,8 +25,8 @@ use std::time::Duration;
 use clap::Parser;
 use config::ConfigError;
 use config::runtime::Mode;
-use hal::DeviceServer;
 use hal::ipc::{DeviceEnd, IpcConfig, IpcError, Pacing, ServeSettings};
+use hal::{DriveDevice, DriveEvent, DriveServer, MockDrive, MockSettings};
 use plant_sim::SimPlant;
 
 /// Serves a preset's simulated plant on the HAL channels (iceoryx2 shared memory).
@@ -33,11 +39,23 @@ struct Cli {
     /// output and report the watchdog fault. 0 disables it. Default: the preset's
     /// runtime.watchdog_ms (50 ms) in real time, none in lockstep (where time passes
     /// only with commands).
-    #[arg(long, value_name = "MS")]
+    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
     watchdog_ms: Option<f64>,
-    /// Busy-poll this long for the next command before blocking, µs.
+    /// Busy-poll this long for the next command before blocking, µs (lockstep).
     #[arg(long, value_name = "US", default_value_t = 100)]
     spin_us: u64,
+    /// Real time: wake this long before the next command is due and poll, µs.
+    #[arg(long, value_name = "US", default_value_t = 100)]
+    wake_early_us: u64,
+    /// What serves: the preset's simulated plant, or a mock drive (no physics).
+    #[arg(long, value_parser = ["sim", "mock"], default_value = "sim")]
+    device: String,
+    /// Mock drive: position (rad or m) per command unit at steady state.
+    #[arg(long, value_name = "G", default_value_t = 0.01, allow_negative_numbers = true)]
+    mock_gain: f64,
+    /// Mock drive: time constant of the lag, ms (0: none).
+    #[arg(long, value_name = "MS", default_value_t = 10.0, allow_negative_numbers = true)]
+    mock_lag_ms: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -48,6 +66,10 @@ enum AppError {
     Unsupported(String),
     #[error("--watchdog-ms {0}: must be a finite number of ms, 0 to 60000")]
     Watchdog(f64),
+    #[error("{0}")]
+    Arg(String),
+    #[error(transparent)]
+    Drive(#[from] hal::handshake::ConfigInvalid),
     #[error(transparent)]
     Ipc(#[from] IpcError),
     #[error("serving stopped: {0}")]
@@ -67,18 +89,66 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
             return Err(AppError::Watchdog(ms));
         }
         Some(0.0) => None,
-        Some(ms) => Some(Duration::from_secs_f64(ms / 1000.0)),
-        None if realtime => preset.runtime.watchdog_s.map(Duration::from_secs_f64),
+        Some(ms) => Some(ms / 1000.0),
+        None if realtime => preset.runtime.watchdog_s,
         None => None,
     };
-    let plant =
-        SimPlant::from_preset(&preset).map_err(|_| AppError::Unsupported(preset.name().into()))?;
-    let mut server = DeviceServer::new(plant, preset.controller.period_s);
     let ipc = IpcConfig {
         service_prefix: preset.runtime.service_prefix().to_owned(),
         spin: Duration::from_micros(cli.spin_us),
     };
-    let mut end = DeviceEnd::open(&ipc)?;
+    let mut settings = ServeSettings::new(if realtime {
+        Pacing::Realtime
+    } else {
+        Pacing::Lockstep
+    });
+    settings.wake_early = Duration::from_micros(cli.wake_early_us);
+    match cli.device.as_str() {
+        "mock" => {
+            if !(cli.mock_gain.is_finite() && cli.mock_gain != 0.0 && cli.mock_gain.abs() < 1e6) {
+                return Err(AppError::Arg(format!(
+                    "--mock-gain {}: must be a finite non-zero number below 1e6 in magnitude",
+                    cli.mock_gain
+                )));
+            }
+            if !(cli.mock_lag_ms.is_finite() && (0.0..=60_000.0).contains(&cli.mock_lag_ms)) {
+                return Err(AppError::Arg(format!(
+                    "--mock-lag-ms {}: must be a finite number of ms, 0 to 60000",
+                    cli.mock_lag_ms
+                )));
+            }
+            let mock = MockDrive::new(MockSettings {
+                gain: cli.mock_gain,
+                lag_s: cli.mock_lag_ms / 1000.0,
+            });
+            let server = DriveServer::new(
+                mock,
+                preset.drive_config(),
+                hal::Identity::new("plant-sim mock", env!("CARGO_PKG_VERSION")),
+                watchdog.map(|w| (w * 1e9).round() as u64),
+            )?;
+            serve(&preset, &ipc, server, &settings, stop, realtime, watchdog)
+        }
+        _ => {
+            let server = SimPlant::server(&preset, watchdog).map_err(|e| match e {
+                plant_sim::SimError::Unsupported => AppError::Unsupported(preset.name().into()),
+                plant_sim::SimError::Config(c) => AppError::Drive(c),
+            })?;
+            serve(&preset, &ipc, server, &settings, stop, realtime, watchdog)
+        }
+    }
+}
+
+fn serve<D: DriveDevice>(
+    preset: &config::Preset,
+    ipc: &IpcConfig,
+    mut server: DriveServer<D>,
+    settings: &ServeSettings,
+    stop: &AtomicBool,
+    realtime: bool,
+    watchdog: Option<f64>,
+) -> Result<(), AppError> {
+    let mut end = DeviceEnd::open(ipc)?;
     // In real time the drive side needs the same scheduling as the controller's loop:
     // this thread serves, so it gets the preset's [runtime] settings, checked.
     let _rt_guard = if realtime {
@@ -88,30 +158,92 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
     } else {
         None
     };
-    let pacing = if realtime {
-        Pacing::Realtime
-    } else {
-        Pacing::Lockstep
-    };
     tracing::info!(
         preset = preset.name(),
+        drive = %server.identity(),
         service_prefix = end.service_prefix(),
         mode = if realtime { "realtime" } else { "lockstep" },
-        watchdog_ms = watchdog.map(|w| w.as_secs_f64() * 1e3),
+        watchdog_ms = watchdog.map(|w| w * 1e3),
         "serving"
     );
-    let report = end
-        .serve(&mut server, &ServeSettings::new(pacing, watchdog), stop)
-        .map_err(AppError::Serve)?;
+    // Events go through a lock-free queue to a logger thread: the serving thread never
+    // formats or logs.
+    let (mut events, mut log_rx) = rtrb::RingBuffer::<DriveEvent>::new(256);
+    let own = *server.config();
+    let prefix = end.service_prefix().to_owned();
+    let done = Arc::new(AtomicBool::new(false));
+    let logger_done = Arc::clone(&done);
+    let logger = std::thread::Builder::new()
+        .name("drive-events".into())
+        .spawn(move || {
+            loop {
+                let finished = logger_done.load(Ordering::Acquire);
+                while let Ok(e) = log_rx.pop() {
+                    log_event(&e, &own, &prefix);
+                }
+                if finished {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        })
+        .map_err(|e| AppError::Arg(format!("cannot start the logger thread: {e}")))?;
+    let mut lost = 0u64;
+    let result = end.serve(&mut server, settings, stop, &mut |e| {
+        if events.push(*e).is_err() {
+            lost += 1;
+        }
+    });
     drop(end);
+    done.store(true, Ordering::Release);
+    let _ = logger.join();
+    let report = result.map_err(AppError::Serve)?;
+    if lost > 0 {
+        tracing::warn!(lost, "drive events lost (the logger fell behind)");
+    }
     tracing::info!(
         commands = report.commands,
+        handshakes = report.handshakes,
         sessions = report.sessions,
         watchdog_trips = report.watchdog_trips,
-        simulated_s = server.device().time_s(),
-        "stopped: services released"
+        poll_us_per_command = format!("{:.1}", report.poll_us_per_command()),
+        "stopped: device shut down, services released"
     );
     Ok(())
+}
+
+fn log_event(e: &DriveEvent, own: &hal::DriveConfig, prefix: &str) {
+    match e {
+        DriveEvent::SessionAccepted { controller, .. } => {
+            tracing::info!(controller = %controller, "session accepted; lifecycle: configure");
+        }
+        DriveEvent::SessionRefused {
+            controller,
+            requested,
+            ..
+        } => {
+            let diffs = hal::handshake::differences(own, requested);
+            tracing::error!(
+                controller = %controller,
+                "session refused: {}",
+                hal::handshake::describe(
+                    &format!("controller on prefix {prefix}"),
+                    "this drive",
+                    &diffs
+                )
+            );
+        }
+        DriveEvent::ConfigureFailed { error } => {
+            tracing::error!("lifecycle: configure failed: {error}");
+        }
+        DriveEvent::Activated => tracing::info!("lifecycle: activate"),
+        DriveEvent::Deactivated => tracing::info!("lifecycle: deactivate"),
+        DriveEvent::SafeStop { reason, .. } => {
+            tracing::warn!("lifecycle: safe stop ({reason})");
+        }
+        DriveEvent::DeviceFailed { error } => tracing::error!("lifecycle: error: {error}"),
+        DriveEvent::Shutdown => tracing::info!("lifecycle: shutdown"),
+    }
 }
 
 fn main() -> ExitCode {

@@ -31,11 +31,13 @@ use controller::NoClock;
 use controller::cycle::Controller;
 use hal::ipc::{ControllerEnd, DeviceEnd, IpcConfig, Pacing, ServeSettings};
 use hal::message::FLAG_ENABLE;
-use hal::{CommandMode, DeviceServer, DriveBackend, DriveCommand, DriveDevice, DriveFeedback};
+use hal::conformance::{Integrator, rig_config};
+use hal::{
+    CommandMode, DriveBackend, DriveCommand, DriveConfig, DriveDevice, DriveFeedback, DriveServer,
+};
 use iceoryx2::prelude::*;
 use plant_sim::SimPlant;
 use tdc_tests::counting::{Counting, arm, disarm};
-use tdc_tests::rig::Integrator;
 use tdc_tests::{bins, preset};
 
 #[global_allocator]
@@ -235,30 +237,30 @@ fn pong_role(prefix: &str) {
 #[derive(Debug)]
 struct Counted<D> {
     inner: D,
-    advances: u64,
+    writes: u64,
     warmup: u64,
 }
 
 impl<D: DriveDevice> DriveDevice for Counted<D> {
-    fn axes(&self) -> usize {
-        self.inner.axes()
+    fn configure(&mut self, config: &DriveConfig) -> Result<(), hal::DeviceError> {
+        self.inner.configure(config)
     }
-    fn mode(&self) -> CommandMode {
-        self.inner.mode()
+    fn safe_stop(&mut self, reason: hal::Faults, at_ns: u64) {
+        self.inner.safe_stop(reason, at_ns);
     }
-    fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
-        self.advances += 1;
-        if self.advances == self.warmup {
+    fn write(&mut self, output: &[f64], at_ns: u64) -> Result<hal::Written, hal::DeviceError> {
+        self.writes += 1;
+        if self.writes == self.warmup {
             arm();
         }
-        self.inner.advance(output, dt_s)
+        self.inner.write(output, at_ns)
     }
-    fn sample(&mut self, counts: &mut [u32]) {
-        self.inner.sample(counts);
+    fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), hal::DeviceError> {
+        self.inner.read(counts, at_ns)
     }
 }
 
-fn drive_role<D: DriveDevice>(prefix: &str, device: D, period_s: f64) {
+fn drive_role<D: DriveDevice>(prefix: &str, device: D, config: DriveConfig) {
     let mut end = DeviceEnd::open(&IpcConfig {
         service_prefix: prefix.to_owned(),
         spin: spin(),
@@ -271,23 +273,27 @@ fn drive_role<D: DriveDevice>(prefix: &str, device: D, period_s: f64) {
         let _ = std::io::stdin().read_to_end(&mut Vec::new());
         flag.store(true, Ordering::Relaxed);
     });
-    let mut server = DeviceServer::new(
+    let mut server = DriveServer::new(
         Counted {
             inner: device,
-            advances: 0,
+            writes: 0,
             warmup: WARMUP,
         },
-        period_s,
-    );
+        config,
+        hal::conformance::rig_identity(),
+        None,
+    )
+    .expect("server");
     ready();
     end.serve(
         &mut server,
-        &ServeSettings::new(Pacing::Lockstep, None),
+        &ServeSettings::new(Pacing::Lockstep),
         &stop,
+        &mut |_| {},
     )
     .expect("serve");
     let (allocs, frees) = disarm();
-    let counted = server.device().advances.saturating_sub(WARMUP - 1);
+    let counted = server.device().writes.saturating_sub(WARMUP - 1);
     println!("ALLOCS {allocs} {frees} {counted}");
 }
 
@@ -408,10 +414,14 @@ fn round_trips(n: u64) -> RoundTrips {
         service_prefix: svc_prefix,
         spin: spin(),
     };
-    let mut end = ControllerEnd::open(&config, 1, TIMEOUT, TIMEOUT).expect("controller end");
+    let mut end = ControllerEnd::open(&config, TIMEOUT, TIMEOUT).expect("controller end");
     end.wait_for_drive(|| true).expect("drive");
-    end.exchange(&DriveCommand::sync(0, CommandMode::Torque, 1))
-        .expect("sync");
+    let request = hal::SessionRequest {
+        session: 1,
+        config: rig_config(1),
+        controller: hal::conformance::rig_identity(),
+    };
+    end.open_session(&request).expect("handshake");
 
     let mut bare = Vec::with_capacity(n as usize);
     let mut svc = Vec::with_capacity(n as usize);
@@ -477,7 +487,6 @@ fn round_trips(n: u64) -> RoundTrips {
 
 /// Cycles per second of `cycles` full controller cycles on `backend`.
 fn throughput<B: DriveBackend>(ctl: &mut Controller<B>, cycles: u64) -> (f64, (u64, u64)) {
-    ctl.start().expect("start");
     for _ in 0..WARMUP {
         ctl.cycle(&NoClock).expect("cycle");
     }
@@ -511,9 +520,9 @@ fn main() {
                 Ok(name) => {
                     let p = preset(&name, &[]);
                     let plant = SimPlant::from_preset(&p).expect("plant");
-                    drive_role(&prefix, plant, p.controller.period_s);
+                    drive_role(&prefix, plant, p.drive_config());
                 }
-                Err(_) => drive_role(&prefix, Integrator::new(1), 0.001),
+                Err(_) => drive_role(&prefix, Integrator::default(), rig_config(1)),
             }
             return;
         }
@@ -553,7 +562,7 @@ fn main() {
     );
     if let Some((a, f, c)) = dev_allocs {
         println!(
-            "heap per command, drive end (DeviceEnd::serve + DeviceServer): {}",
+            "heap per command, drive end (DeviceEnd::serve + DriveServer): {}",
             per((a, f), c)
         );
     }
@@ -570,8 +579,7 @@ fn main() {
         "lockstep throughput, preset {name} ({} axes), {cycles} cycles after {WARMUP} warm-up:",
         p.axes()
     );
-    let plant = SimPlant::from_preset(&p).expect("plant");
-    let mut local = Controller::new(&p, hal::InProcess::new(plant, p.controller.period_s));
+    let mut local = tdc_tests::in_process(&p);
     let (in_process, _) = throughput(&mut local, cycles);
     println!("  in-process (plant linked in)                 {in_process:>10.0} cycles/s");
 
@@ -589,9 +597,9 @@ fn main() {
         service_prefix: prefix,
         spin: spin(),
     };
-    let end = ControllerEnd::open(&config, p.axes(), TIMEOUT, TIMEOUT).expect("controller end");
+    let end = ControllerEnd::open(&config, TIMEOUT, TIMEOUT).expect("controller end");
     end.wait_for_drive(|| true).expect("plant-sim");
-    let mut remote = Controller::new(&p, end);
+    let mut remote = Controller::connect(&p, end).expect("handshake");
     let (ipc_rate, ctl_cycle_allocs) = throughput(&mut remote, cycles);
     drop(remote);
     plant_sim.signal(bins::SIGTERM);
@@ -610,14 +618,14 @@ fn main() {
         service_prefix: prefix,
         spin: spin(),
     };
-    let end = ControllerEnd::open(&config, p.axes(), TIMEOUT, TIMEOUT).expect("controller end");
+    let end = ControllerEnd::open(&config, TIMEOUT, TIMEOUT).expect("controller end");
     end.wait_for_drive(|| true).expect("drive");
-    let mut remote = Controller::new(&p, end);
+    let mut remote = Controller::connect(&p, end).expect("handshake");
     let (rate2, _) = throughput(&mut remote, cycles);
     drop(remote);
     if let Some((a, f, c)) = finish_role(child, out) {
         println!(
-            "  heap per cycle, drive (DeviceEnd::serve + DeviceServer<SimPlant>): {} ({rate2:.0} cycles/s instrumented)",
+            "  heap per cycle, drive (DeviceEnd::serve + DriveServer<SimPlant>): {} ({rate2:.0} cycles/s instrumented)",
             per((a, f), c)
         );
     }

@@ -17,16 +17,15 @@ pub fn preset(name: &str, overrides: &[&str]) -> Preset {
     config::load(&source, &overrides).unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// A controller on the in-process simulator of the preset.
+/// A connected controller on the in-process simulator of the preset (no watchdog).
 pub fn in_process(preset: &Preset) -> Controller<InProcess<SimPlant>> {
-    let plant = SimPlant::from_preset(preset).expect("simulated plant");
-    Controller::new(preset, InProcess::new(plant, preset.controller.period_s))
+    let server = SimPlant::server(preset, None).expect("simulated drive");
+    Controller::connect(preset, InProcess::new(server)).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Runs the preset's full duration in-process; returns the stats and every record.
 pub fn run_in_process(preset: &Preset) -> (TrackingStats, Vec<CycleRecord>) {
     let mut ctl = in_process(preset);
-    ctl.start().expect("handshake");
     let cycles = (preset.controller.duration_s / preset.controller.period_s).round() as usize;
     let mut records = Vec::with_capacity(cycles);
     for _ in 0..cycles {

@@ -1,97 +1,83 @@
-//! Test rigs for the backend conformance suite: a controller-side backend with a known
-//! drive behind it, for each transport, and the means to restart that drive.
+//! Rigs for the backend conformance suite (`hal::conformance`): a controller-side
+//! backend with a probed drive behind it, for each transport, and the means to restart
+//! that drive.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use hal::conformance::{Probe, ProbeHandle, Rig, rig_config, rig_identity};
 use hal::ipc::{ControllerEnd, DeviceEnd, IpcConfig, Pacing, ServeReport, ServeSettings};
-use hal::{CommandMode, DeviceServer, DriveBackend, DriveDevice, InProcess};
+use hal::{DriveConfig, DriveDevice, DriveServer, InProcess};
 
-/// Control period of the rigs, s.
-pub const PERIOD_S: f64 = 0.001;
+pub use hal::conformance::Integrator;
 
-/// A drive whose feedback is exactly predictable: every axis integrates its output,
-/// and reports the integral in millionths (`counts = round(1e6 · ∫u dt)`), wrapping.
-#[derive(Debug, Clone, Default)]
-pub struct Integrator {
-    pub axes: usize,
-    pub position: [f64; hal::MAX_AXES],
-}
+/// A device constructor: the rigs make a fresh one at every restart.
+pub type Make<D> = fn() -> D;
 
-impl Integrator {
-    pub fn new(axes: usize) -> Self {
-        Self {
-            axes,
-            position: [0.0; hal::MAX_AXES],
-        }
-    }
-}
-
-impl DriveDevice for Integrator {
-    fn axes(&self) -> usize {
-        self.axes
-    }
-
-    fn mode(&self) -> CommandMode {
-        CommandMode::Torque
-    }
-
-    fn advance(&mut self, output: &[f64], dt_s: f64) -> bool {
-        for (x, u) in self.position.iter_mut().zip(output) {
-            *x += u * dt_s;
-        }
-        false
-    }
-
-    fn sample(&mut self, counts: &mut [u32]) {
-        for (c, x) in counts.iter_mut().zip(&self.position) {
-            *c = (x * 1e6).round() as i64 as u32;
-        }
-    }
-}
-
-/// A backend with an [`Integrator`] drive behind it.
-pub trait Rig {
-    type Backend: DriveBackend;
-    fn backend(&mut self) -> &mut Self::Backend;
-    /// Replaces the drive by a fresh one at its initial state, as when a drive process
-    /// is restarted. The controller side stays.
-    fn restart_drive(&mut self);
-    /// Axes of the drive.
-    fn axes(&self) -> usize;
+fn server<D: DriveDevice>(
+    device: D,
+    axes: usize,
+    watchdog: Option<Duration>,
+) -> (DriveServer<Probe<D>>, ProbeHandle) {
+    let handle = ProbeHandle::default();
+    let probe = Probe {
+        inner: device,
+        handle: handle.clone(),
+    };
+    let server = DriveServer::new(
+        probe,
+        rig_config(axes),
+        rig_identity(),
+        watchdog.map(|w| w.as_nanos() as u64),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    (server, handle)
 }
 
 /// The in-process backend.
 #[derive(Debug)]
-pub struct InProcessRig {
-    backend: InProcess<Integrator>,
+pub struct InProcessRig<D: DriveDevice> {
+    backend: InProcess<Probe<D>>,
+    handle: ProbeHandle,
     axes: usize,
+    make: Make<D>,
 }
 
-impl InProcessRig {
-    pub fn new(axes: usize) -> Self {
+impl<D: DriveDevice> InProcessRig<D> {
+    pub fn new(make: Make<D>, axes: usize) -> Self {
+        let (server, handle) = server(make(), axes, None);
         Self {
-            backend: InProcess::new(Integrator::new(axes), PERIOD_S),
+            backend: InProcess::new(server),
+            handle,
             axes,
+            make,
         }
     }
 }
 
-impl Rig for InProcessRig {
-    type Backend = InProcess<Integrator>;
+impl<D: DriveDevice> Rig for InProcessRig<D> {
+    type Backend = InProcess<Probe<D>>;
+    type Device = D;
 
     fn backend(&mut self) -> &mut Self::Backend {
         &mut self.backend
     }
-
-    fn restart_drive(&mut self) {
-        self.backend = InProcess::new(Integrator::new(self.axes), PERIOD_S);
+    fn config(&self) -> DriveConfig {
+        rig_config(self.axes)
     }
-
-    fn axes(&self) -> usize {
-        self.axes
+    fn probe(&self) -> ProbeHandle {
+        self.handle.clone()
+    }
+    fn fresh_device(&self) -> D {
+        (self.make)()
+    }
+    fn restart_drive(&mut self, watchdog: Option<Duration>) {
+        self.backend.server_mut().shutdown();
+        let (server, handle) = server((self.make)(), self.axes, watchdog);
+        self.backend = InProcess::new(server);
+        self.handle = handle;
     }
 }
 
@@ -115,21 +101,23 @@ pub struct DriveThread {
 }
 
 impl DriveThread {
-    /// Serves `device` on `config` in lockstep, or with the given settings.
+    /// Serves `server` on `config` with the given pacing.
     pub fn start<D: DriveDevice + Send + 'static>(
         config: &IpcConfig,
-        device: D,
-        settings: ServeSettings,
+        mut server: DriveServer<D>,
+        pacing: Pacing,
     ) -> Self {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
         let config = config.clone();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let handle = std::thread::spawn(move || {
             let mut end = DeviceEnd::open(&config).unwrap_or_else(|e| panic!("{e}"));
-            let mut server = DeviceServer::new(device, PERIOD_S);
-            end.serve(&mut server, &settings, &flag)
+            let _ = ready_tx.send(());
+            end.serve(&mut server, &ServeSettings::new(pacing), &flag, &mut |_| {})
                 .unwrap_or_else(|e| panic!("serve: {e}"))
         });
+        let _ = ready_rx.recv_timeout(Duration::from_secs(10));
         Self {
             stop,
             handle: Some(handle),
@@ -158,30 +146,30 @@ impl Drop for DriveThread {
     }
 }
 
-/// The iceoryx2 backend with its drive on a thread of this process.
-#[derive(Debug)]
-pub struct IpcRig {
-    // The controller end first: dropped before the drive.
-    backend: ControllerEnd,
-    drive: Option<DriveThread>,
-    config: IpcConfig,
-    axes: usize,
-}
-
 /// Exchange and start-up timeouts of the rigs: generous, a loaded CI machine may
 /// deschedule a thread for a while; a test that expects a timeout sets its own.
 pub const RIG_TIMEOUT: Duration = Duration::from_secs(10);
 
-impl IpcRig {
-    pub fn new(test: &str, axes: usize) -> Self {
+/// The iceoryx2 backend with its drive on a thread of this process.
+#[derive(Debug)]
+pub struct IpcRig<D: DriveDevice + Send + 'static> {
+    // The controller end first: dropped before the drive.
+    backend: ControllerEnd,
+    drive: Option<DriveThread>,
+    config: IpcConfig,
+    handle: ProbeHandle,
+    axes: usize,
+    pacing: Pacing,
+    make: Make<D>,
+}
+
+impl<D: DriveDevice + Send + 'static> IpcRig<D> {
+    pub fn new(test: &str, make: Make<D>, axes: usize, pacing: Pacing) -> Self {
         let config = IpcConfig::new(&unique_prefix(test));
-        let drive = DriveThread::start(
-            &config,
-            Integrator::new(axes),
-            ServeSettings::new(Pacing::Lockstep, None),
-        );
-        let backend = ControllerEnd::open(&config, axes, RIG_TIMEOUT, RIG_TIMEOUT)
-            .unwrap_or_else(|e| panic!("{e}"));
+        let (server, handle) = server(make(), axes, None);
+        let drive = DriveThread::start(&config, server, pacing);
+        let backend =
+            ControllerEnd::open(&config, RIG_TIMEOUT, RIG_TIMEOUT).unwrap_or_else(|e| panic!("{e}"));
         backend
             .wait_for_drive(|| true)
             .unwrap_or_else(|e| panic!("{e}"));
@@ -189,11 +177,14 @@ impl IpcRig {
             backend,
             drive: Some(drive),
             config,
+            handle,
             axes,
+            pacing,
+            make,
         }
     }
 
-    pub fn config(&self) -> &IpcConfig {
+    pub fn config_ipc(&self) -> &IpcConfig {
         &self.config
     }
 
@@ -203,27 +194,30 @@ impl IpcRig {
     }
 }
 
-impl Rig for IpcRig {
+impl<D: DriveDevice + Send + 'static> Rig for IpcRig<D> {
     type Backend = ControllerEnd;
+    type Device = D;
 
     fn backend(&mut self) -> &mut Self::Backend {
         &mut self.backend
     }
-
-    fn restart_drive(&mut self) {
+    fn config(&self) -> DriveConfig {
+        rig_config(self.axes)
+    }
+    fn probe(&self) -> ProbeHandle {
+        self.handle.clone()
+    }
+    fn fresh_device(&self) -> D {
+        (self.make)()
+    }
+    fn restart_drive(&mut self, watchdog: Option<Duration>) {
         self.stop_drive();
-        self.drive = Some(DriveThread::start(
-            &self.config,
-            Integrator::new(self.axes),
-            ServeSettings::new(Pacing::Lockstep, None),
-        ));
+        let (server, handle) = server((self.make)(), self.axes, watchdog);
+        self.handle = handle;
+        self.drive = Some(DriveThread::start(&self.config, server, self.pacing));
         self.backend
             .wait_for_drive(|| true)
             .unwrap_or_else(|e| panic!("{e}"));
-    }
-
-    fn axes(&self) -> usize {
-        self.axes
     }
 }
 

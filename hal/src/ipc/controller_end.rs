@@ -116,7 +116,8 @@ impl DriveBackend for ControllerEnd {
                     reply.check(request).map_err(|e| {
                         HalError::new(ErrorKind::Protocol(e), "drive's session reply")
                     })?;
-                    self.axes = request.config.axes as usize;
+                    // The drive's own axes: what its feedback carries, agreed or not.
+                    self.axes = reply.config.axes as usize;
                     return Ok(reply);
                 }
                 Some((_, t)) => {
