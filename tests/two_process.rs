@@ -124,6 +124,7 @@ fn spawn_plant_runs_the_whole_system_and_prints_the_table() {
     let hooks: Vec<&str> = stderr
         .lines()
         .filter_map(|l| l.split("lifecycle: ").nth(1))
+        .filter_map(|h| h.split_whitespace().next())
         .collect();
     assert_eq!(
         hooks,
@@ -250,6 +251,7 @@ fn a_second_controller_is_refused_while_the_first_runs_and_ctrl_c_stops_cleanly(
         "{err}"
     );
     // Ctrl-C: the drive is disabled, the table printed, the child stopped and reaped.
+    first.wait_for_line("lifecycle: activate", PATIENCE);
     first.signal(SIGINT);
     let (status, stdout, stderr) = first.finish();
     assert!(status.success(), "{status}\n{stderr}");
@@ -257,6 +259,12 @@ fn a_second_controller_is_refused_while_the_first_runs_and_ctrl_c_stops_cleanly(
     assert!(stderr.contains("interrupted: drive disabled"), "{stderr}");
     assert!(!stderr.contains("disabling command failed"), "{stderr}");
     assert!(stderr.contains("plant-sim stopped"), "{stderr}");
+    // Ctrl-C: the drive is deactivated by the disabling command, then shut down.
+    assert_eq!(
+        hooks(&stderr),
+        ["configure", "activate", "deactivate", "shutdown"],
+        "{stderr}"
+    );
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
 }
 
@@ -342,5 +350,149 @@ fn a_controller_without_its_drive_names_the_prefix() {
         )),
         "{err}"
     );
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}
+
+/// The `lifecycle: …` words of a drive's log, in order.
+fn hooks(stderr: &str) -> Vec<String> {
+    stderr
+        .lines()
+        .filter_map(|l| l.split("lifecycle: ").nth(1))
+        .map(|h| {
+            h.trim_end()
+                .split(" controller=")
+                .next()
+                .unwrap_or(h)
+                .to_owned()
+        })
+        .collect()
+}
+
+#[test]
+fn a_drive_whose_configuration_differs_is_refused_naming_the_field_and_both_values() {
+    // (plant-sim's arguments, the field, the drive's value, the controller's value)
+    let cases: [(&[&str], &str, &str, &str); 7] = [
+        (&["--set", "drive.axis.0.encoder_lines=1024"], "drive.axis[0].encoder_lines", "1024", "2048"),
+        (&["--set", "drive.axis.0.gear_ratio=100"], "drive.axis[0].gear_ratio", "100", "120"),
+        (&["--set", "drive.axis.0.encoder_sign=-1"], "drive.axis[0].encoder_sign", "-1", "1"),
+        (&["--set", "drive.axis.0.counter_bits=16"], "drive.axis[0].counter_bits", "16", "32"),
+        (&["--set", "controller.period_s=0.002"], "controller.period_s", "0.002", "0.001"),
+        (&["--set", "drive.axis.0.command_limit=50"], "drive.axis[0].command_limit", "50", "100"),
+        // A voltage drive (the JTM10's) differs in more than its mode: each is named.
+        (&["--preset", "jtm10"], "drive.mode", "voltage", "torque"),
+    ];
+    for (k, (args, field, drive, ours)) in cases.into_iter().enumerate() {
+        let set = args.join(" ");
+        let prefix = unique_prefix(&format!("mismatch-{k}"));
+        let mut plant =
+            Running::spawn(bins::plant_sim().args(["--service-prefix", &prefix]).args(args));
+        plant.wait_for_line("serving", PATIENCE);
+        let out = bins::controller()
+            .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert!(!out.status.success(), "{set}: the controller must refuse\n{err}");
+        let sentence =
+            format!("drive on prefix {prefix} has {field} = {drive}, this controller {ours}");
+        assert!(err.contains(&sentence), "{set}: want {sentence:?}\n{err}");
+        assert!(out.stdout.is_empty(), "{set}: no run, no table");
+        // The drive refused too, saying it from its side, and still serves.
+        let line = plant.wait_for_line("session refused", PATIENCE);
+        let theirs = format!("controller on prefix {prefix} has {field} = {ours}, this drive {drive}");
+        assert!(line.contains(&theirs), "{set}: want {theirs:?}\n{line}");
+        plant.signal(SIGINT);
+        let (status, _, stderr) = plant.finish();
+        assert!(status.success(), "{set}: {status}\n{stderr}");
+        assert_eq!(hooks(&stderr), ["shutdown"], "{set}: never configured\n{stderr}");
+        assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+    }
+}
+
+#[test]
+fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_and_reason() {
+    let inject = [
+        "--set",
+        "plant.inject.read_fail_axis=1",
+        "--set",
+        "plant.inject.read_fail_at_s=2.0",
+    ];
+    for backend in ["in-process", "iceoryx2"] {
+        let prefix = unique_prefix(&format!("inject-{backend}"));
+        let record = tmp(&format!("inject-{backend}.csv"));
+        let mut cmd = bins::controller();
+        cmd.args(["--preset", "faraman-at2", "--backend", backend, "--service-prefix", &prefix])
+            .args(inject)
+            .arg("--record")
+            .arg(&record);
+        if backend == "iceoryx2" {
+            cmd.arg("--spawn-plant");
+        }
+        let out = cmd.output().expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert!(!out.status.success(), "{backend}: must fail\n{err}");
+        // The read latched at t = 2.000 s answers the command of cycle 1999.
+        assert!(
+            err.contains("error: cycle 2000: drive fault: device (axis 1: encoder: injected read failure)"),
+            "{backend}\n{err}"
+        );
+        let text = std::fs::read_to_string(&record).expect("recording");
+        let last = text.lines().last().expect("rows");
+        assert!(last.starts_with("2000,1999,1.999"), "{backend}: {last}");
+        if backend == "iceoryx2" {
+            // The drive: error, then the safe output, and nothing more until shutdown.
+            assert_eq!(
+                hooks(&err),
+                ["configure", "activate", "error: axis 1: encoder: injected read failure", "safe stop (device)", "shutdown"],
+                "{err}"
+            );
+        }
+        assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+    }
+}
+
+#[test]
+fn a_stalled_controller_trips_the_drive_watchdog_into_its_safe_output() {
+    let prefix = unique_prefix("stalled");
+    let mut plant = Running::spawn(bins::plant_sim().args([
+        "--service-prefix",
+        &prefix,
+        "--mode",
+        "realtime",
+        "--set",
+        "runtime.allow_degraded=true",
+    ]));
+    plant.wait_for_line("serving", PATIENCE);
+    let mut ctl = Running::spawn(bins::controller().args([
+        "--backend",
+        "iceoryx2",
+        "--service-prefix",
+        &prefix,
+        "--mode",
+        "realtime",
+        "--duration-s",
+        "30",
+        "--set",
+        "runtime.allow_degraded=true",
+    ]));
+    ctl.wait_for_line("session agreed", PATIENCE);
+    plant.wait_for_line("lifecycle: activate", PATIENCE);
+    // The controller stops for 300 ms (six times the 50 ms watchdog).
+    ctl.signal(bins::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(300));
+    ctl.signal(bins::SIGCONT);
+    let (status, _, err) = ctl.finish();
+    assert!(!status.success(), "{err}");
+    assert!(err.contains("drive fault: watchdog"), "{err}");
+    plant.wait_for_line("lifecycle: safe stop (watchdog)", PATIENCE);
+    plant.signal(SIGINT);
+    let (status, _, stderr) = plant.finish();
+    assert!(status.success(), "{stderr}");
+    assert_eq!(
+        hooks(&stderr),
+        ["configure", "activate", "safe stop (watchdog)", "shutdown"],
+        "{stderr}"
+    );
+    assert!(stderr.contains("watchdog_trips=1"), "{stderr}");
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
 }

@@ -181,6 +181,8 @@ pub struct Controller<B> {
     position: [f64; MAX_AXES],
     stats: TrackingStats,
     drive: Identity,
+    /// The record of a cycle whose command was sent but whose answer failed.
+    failed: Option<CycleRecord>,
 }
 
 /// The identity this controller sends at the handshake.
@@ -277,7 +279,15 @@ impl<B: DriveBackend> Controller<B> {
                 ..TrackingStats::default()
             },
             drive,
+            failed: None,
         }
+    }
+
+    /// The record of the last cycle that failed after its command was sent (its
+    /// feedback missing, malformed or faulted): a recording keeps it, so that the
+    /// command that went out is never lost.
+    pub fn failed_record(&self) -> Option<&CycleRecord> {
+        self.failed.as_ref()
     }
 
     pub fn backend(&self) -> &B {
@@ -344,14 +354,23 @@ impl<B: DriveBackend> Controller<B> {
             },
         };
         self.stats.add(t, &reference.vel, &out, self.axes);
-        let fb = self.backend.exchange(&cmd).map_err(|error| RunError::Hal {
-            cycle: self.cycle,
-            error,
-        })?;
+        let fb = match self.backend.exchange(&cmd) {
+            Ok(fb) => fb,
+            Err(error) => {
+                self.failed = Some(record);
+                return Err(RunError::Hal {
+                    cycle: self.cycle,
+                    error,
+                });
+            }
+        };
         let mut record = record;
         record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
         self.cycle += 1;
-        self.take_feedback(&fb)?;
+        if let Err(e) = self.take_feedback(&fb) {
+            self.failed = Some(record);
+            return Err(e);
+        }
         Ok(record)
     }
 

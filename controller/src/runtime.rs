@@ -77,7 +77,12 @@ pub fn run<B: DriveBackend>(
                             s.push(&rec);
                         }
                     }
-                    Err(e) => return Ending::Failed(e),
+                    Err(e) => {
+                        if let (Some(s), Some(r)) = (sink.as_deref_mut(), ctl.failed_record()) {
+                            s.push(r);
+                        }
+                        return Ending::Failed(e);
+                    }
                 }
             }
             Ending::Completed
@@ -95,7 +100,12 @@ pub fn run<B: DriveBackend>(
                 let cycle = ctl.cycles();
                 let mut rec = match ctl.cycle(&clock) {
                     Ok(rec) => rec,
-                    Err(e) => return Ending::Failed(e),
+                    Err(e) => {
+                        if let (Some(s), Some(r)) = (sink.as_deref_mut(), ctl.failed_record()) {
+                            s.push(r);
+                        }
+                        return Ending::Failed(e);
+                    }
                 };
                 rec.timing.wake_latency_ns = woke as i64 - deadline as i64;
                 rec.timing.period_ns = last_wake.map_or(0, |w| woke - w);

@@ -395,10 +395,12 @@ impl<D: DriveDevice> DriveServer<D> {
 
     fn device_failed(&mut self, error: DeviceError, at_ns: u64) {
         self.device.on_error(&error);
+        // The first error of a session is the one reported (and logged); a device that
+        // keeps failing is not a flood.
         if self.error.is_none() {
             self.error = error.to_wire();
+            self.event(DriveEvent::DeviceFailed { error });
         }
-        self.event(DriveEvent::DeviceFailed { error });
         if self.state != State::Faulted {
             self.fault(Faults::DEVICE, at_ns);
         }

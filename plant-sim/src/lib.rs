@@ -236,7 +236,7 @@ impl DriveDevice for SimPlant {
     fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), DeviceError> {
         self.run_to(at_ns);
         if let Some(inject) = self.inject
-            && self.time_s >= inject.read_fail_at_s
+            && self.time_ns >= (inject.read_fail_at_s * 1e9).round() as u64
         {
             return Err(DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
                 .on_axis(inject.read_fail_axis));

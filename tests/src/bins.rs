@@ -163,6 +163,8 @@ impl Drop for Running {
 pub const SIGINT: i32 = 2;
 pub const SIGKILL: i32 = 9;
 pub const SIGTERM: i32 = 15;
+pub const SIGCONT: i32 = 18;
+pub const SIGSTOP: i32 = 19;
 
 unsafe extern "C" {
     #[link_name = "kill"]
