@@ -44,8 +44,9 @@ struct Cli {
     /// Busy-poll this long for the next command before blocking, µs (lockstep).
     #[arg(long, value_name = "US", default_value_t = 100)]
     spin_us: u64,
-    /// Real time: wake this long before the next command is due and poll, µs.
-    #[arg(long, value_name = "US", default_value_t = 100)]
+    /// Real time: wake this long before the next command is due and poll, µs (the
+    /// CPU this costs per cycle is logged at the end as poll_us_per_command).
+    #[arg(long, value_name = "US", default_value_t = 200)]
     wake_early_us: u64,
     /// What serves: the preset's simulated plant, or a mock drive (no physics).
     #[arg(long, value_parser = ["sim", "mock"], default_value = "sim")]

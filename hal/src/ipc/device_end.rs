@@ -40,7 +40,7 @@ impl ServeSettings {
         Self {
             pacing,
             poll: Duration::from_millis(50),
-            wake_early: Duration::from_micros(100),
+            wake_early: Duration::from_micros(200),
             late_poll: Duration::from_micros(300),
         }
     }
@@ -195,10 +195,9 @@ impl DeviceEnd {
         result.map(|()| report)
     }
 
-    /// Waits for the next message. Real time: blocks until `wake_early` before the next
-    /// command is due (a message that comes earlier wakes it), polls until `late_poll`
-    /// past it, then blocks; lockstep: spins, then blocks. Never past the watchdog's
-    /// deadline or `poll`.
+    /// Waits for the next message. Real time: sleeps until `wake_early` before the next
+    /// command is due, polls until `late_poll` past it, then blocks; lockstep: spins,
+    /// then blocks. Never past the watchdog's deadline or `poll`.
     fn wait<D: DriveDevice>(
         &self,
         server: &DriveServer<D>,
@@ -227,17 +226,19 @@ impl DeviceEnd {
             report.poll_ns += spun.as_nanos() as u64;
             return Ok(got.map(|(m, _)| m));
         };
-        // Sleep until shortly before the command is due; a message that comes earlier
-        // (a handshake, an early command) wakes the listener.
+        // Sleep on the absolute clock until shortly before the command is due (a
+        // listener's timed wait oversleeps by more than the margin here, and a wake-up
+        // by the event costs what this wait exists to avoid). The estimate is the
+        // earliest arrival seen, so a command rarely comes sooner; a handshake that does
+        // waits at most until then.
         let wake = due.checked_sub(settings.wake_early).unwrap_or(now).min(deadline);
-        let mut now = now;
-        while now < wake {
+        if wake > now {
             if let Some(m) = self.ep.try_receive_any()? {
                 return Ok(Some(m));
             }
-            self.ep.block_until(now, wake)?;
-            now = Instant::now();
+            crate::clock::sleep_until_ns(monotonic_ns() + (wake - now).as_nanos() as u64);
         }
+        let now = Instant::now();
         // Poll until a little past the due time, then block until the deadline.
         let poll_end = (due + settings.late_poll).min(deadline);
         let got = self.ep.wait_for(
