@@ -24,7 +24,9 @@ fn mock() -> MockDrive {
     })
 }
 
-hal::conformance_suite!(in_process, |_: &str, axes| InProcessRig::new(integrator, axes));
+hal::conformance_suite!(in_process, |_: &str, axes| InProcessRig::new(
+    integrator, axes
+));
 hal::conformance_suite!(iceoryx2, |name: &str, axes| IpcRig::new(
     name,
     integrator,
@@ -37,7 +39,9 @@ hal::conformance_suite!(iceoryx2_realtime_wait, |name: &str, axes| IpcRig::new(
     axes,
     Pacing::Realtime
 ));
-hal::conformance_suite!(mock_in_process, |_: &str, axes| InProcessRig::new(mock, axes));
+hal::conformance_suite!(mock_in_process, |_: &str, axes| InProcessRig::new(
+    mock, axes
+));
 hal::conformance_suite!(mock_iceoryx2, |name: &str, axes| IpcRig::new(
     &format!("mock-{name}"),
     mock,
@@ -50,8 +54,16 @@ hal::conformance_suite!(mock_iceoryx2, |name: &str, axes| IpcRig::new(
 fn both_backends_answer_identically() {
     let mut a = InProcessRig::new(integrator, 3);
     let mut b = IpcRig::new("identical", integrator, 3, Pacing::Lockstep);
-    let ra = { let r = request(&a, 1); a.backend().open_session(&r) }.expect("in-process");
-    let rb = { let r = request(&b, 1); b.backend().open_session(&r) }.expect("iceoryx2");
+    let ra = {
+        let r = request(&a, 1);
+        a.backend().open_session(&r)
+    }
+    .expect("in-process");
+    let rb = {
+        let r = request(&b, 1);
+        b.backend().open_session(&r)
+    }
+    .expect("iceoryx2");
     assert_eq!(ra, rb);
     for seq in 1..=200u64 {
         let k = seq as f64;
@@ -67,7 +79,10 @@ fn both_backends_answer_identically() {
 fn drive_thread(
     config: &IpcConfig,
     mut reply: impl FnMut(&mut DeviceEnd, &mut DriveServer<Integrator>, Received) + Send + 'static,
-) -> (std::sync::Arc<std::sync::atomic::AtomicBool>, std::thread::JoinHandle<u64>) {
+) -> (
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<u64>,
+) {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let flag = std::sync::Arc::clone(&stop);
     let cfg = config.clone();
@@ -91,8 +106,12 @@ fn drive_thread(
 #[test]
 fn a_missing_drive_is_a_clear_error_naming_the_prefix() {
     let config = IpcConfig::new(&unique_prefix("missing-drive"));
-    let end = ControllerEnd::open(&config, Duration::from_millis(100), Duration::from_millis(200))
-        .expect("open");
+    let end = ControllerEnd::open(
+        &config,
+        Duration::from_millis(100),
+        Duration::from_millis(200),
+    )
+    .expect("open");
     let err = end.wait_for_drive(|| true).expect_err("no drive runs");
     assert!(matches!(err, IpcError::NoDrive { .. }), "{err:?}");
     let text = err.to_string();
@@ -112,7 +131,11 @@ fn a_missing_drive_is_a_clear_error_naming_the_prefix() {
 #[test]
 fn a_drive_that_left_is_peer_gone_and_a_new_one_takes_over() {
     let mut rig = IpcRig::new("drive-left", integrator, 1, Pacing::Lockstep);
-    { let r = request(&rig, 1); rig.backend().open_session(&r) }.expect("session");
+    {
+        let r = request(&rig, 1);
+        rig.backend().open_session(&r)
+    }
+    .expect("session");
     rig.backend()
         .exchange(&enabled(1, 0, 1, &[1.0]))
         .expect("served");
@@ -127,7 +150,11 @@ fn a_drive_that_left_is_peer_gone_and_a_new_one_takes_over() {
     assert!(!rig.backend().drive_present());
     rig.restart_drive(None);
     assert!(rig.backend().drive_present());
-    { let r = request(&rig, 2); rig.backend().open_session(&r) }.expect("session");
+    {
+        let r = request(&rig, 2);
+        rig.backend().open_session(&r)
+    }
+    .expect("session");
     let fb = rig
         .backend()
         .exchange(&enabled(3, 2, 1, &[1.0]))
@@ -140,8 +167,12 @@ fn a_silent_drive_is_a_timeout() {
     let config = IpcConfig::new(&unique_prefix("silent-drive"));
     // Takes every message and never answers.
     let (stop, drive) = drive_thread(&config, |_, _, _| {});
-    let mut end = ControllerEnd::open(&config, Duration::from_millis(100), Duration::from_millis(300))
-        .expect("open");
+    let mut end = ControllerEnd::open(
+        &config,
+        Duration::from_millis(100),
+        Duration::from_millis(300),
+    )
+    .expect("open");
     end.wait_for_drive(|| true).expect("present");
     let req = hal::SessionRequest {
         session: 1,
@@ -238,9 +269,12 @@ fn a_second_controller_or_drive_on_the_prefix_is_refused() {
     );
     // The refused ends disturbed nothing.
     assert_eq!(
-        { let r = request(&rig, 1); rig.backend().open_session(&r) }
-            .expect("session")
-            .session,
+        {
+            let r = request(&rig, 1);
+            rig.backend().open_session(&r)
+        }
+        .expect("session")
+        .session,
         1
     );
     assert_eq!(
@@ -261,7 +295,11 @@ fn a_stopped_pair_leaves_no_files() {
     {
         let mut rig = IpcRig::new("no-files", integrator, 1, Pacing::Lockstep);
         assert_eq!(rig.config_ipc(), &config);
-        { let r = request(&rig, 1); rig.backend().open_session(&r) }.expect("session");
+        {
+            let r = request(&rig, 1);
+            rig.backend().open_session(&r)
+        }
+        .expect("session");
         assert!(
             !shm_files(&needle).is_empty(),
             "the instrument sees the pair's files while it runs"

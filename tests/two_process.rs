@@ -372,39 +372,80 @@ fn hooks(stderr: &str) -> Vec<String> {
 fn a_drive_whose_configuration_differs_is_refused_naming_the_field_and_both_values() {
     // (plant-sim's arguments, the field, the drive's value, the controller's value)
     let cases: [(&[&str], &str, &str, &str); 7] = [
-        (&["--set", "drive.axis.0.encoder_lines=1024"], "drive.axis[0].encoder_lines", "1024", "2048"),
-        (&["--set", "drive.axis.0.gear_ratio=100"], "drive.axis[0].gear_ratio", "100", "120"),
-        (&["--set", "drive.axis.0.encoder_sign=-1"], "drive.axis[0].encoder_sign", "-1", "1"),
-        (&["--set", "drive.axis.0.counter_bits=16"], "drive.axis[0].counter_bits", "16", "32"),
-        (&["--set", "controller.period_s=0.002"], "controller.period_s", "0.002", "0.001"),
-        (&["--set", "drive.axis.0.command_limit=50"], "drive.axis[0].command_limit", "50", "100"),
+        (
+            &["--set", "drive.axis.0.encoder_lines=1024"],
+            "drive.axis[0].encoder_lines",
+            "1024",
+            "2048",
+        ),
+        (
+            &["--set", "drive.axis.0.gear_ratio=100"],
+            "drive.axis[0].gear_ratio",
+            "100",
+            "120",
+        ),
+        (
+            &["--set", "drive.axis.0.encoder_sign=-1"],
+            "drive.axis[0].encoder_sign",
+            "-1",
+            "1",
+        ),
+        (
+            &["--set", "drive.axis.0.counter_bits=16"],
+            "drive.axis[0].counter_bits",
+            "16",
+            "32",
+        ),
+        (
+            &["--set", "controller.period_s=0.002"],
+            "controller.period_s",
+            "0.002",
+            "0.001",
+        ),
+        (
+            &["--set", "drive.axis.0.command_limit=50"],
+            "drive.axis[0].command_limit",
+            "50",
+            "100",
+        ),
         // A voltage drive (the JTM10's) differs in more than its mode: each is named.
         (&["--preset", "jtm10"], "drive.mode", "voltage", "torque"),
     ];
     for (k, (args, field, drive, ours)) in cases.into_iter().enumerate() {
         let set = args.join(" ");
         let prefix = unique_prefix(&format!("mismatch-{k}"));
-        let mut plant =
-            Running::spawn(bins::plant_sim().args(["--service-prefix", &prefix]).args(args));
+        let mut plant = Running::spawn(
+            bins::plant_sim()
+                .args(["--service-prefix", &prefix])
+                .args(args),
+        );
         plant.wait_for_line("serving", PATIENCE);
         let out = bins::controller()
             .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
             .output()
             .expect("controller");
         let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
-        assert!(!out.status.success(), "{set}: the controller must refuse\n{err}");
+        assert!(
+            !out.status.success(),
+            "{set}: the controller must refuse\n{err}"
+        );
         let sentence =
             format!("drive on prefix {prefix} has {field} = {drive}, this controller {ours}");
         assert!(err.contains(&sentence), "{set}: want {sentence:?}\n{err}");
         assert!(out.stdout.is_empty(), "{set}: no run, no table");
         // The drive refused too, saying it from its side, and still serves.
         let line = plant.wait_for_line("session refused", PATIENCE);
-        let theirs = format!("controller on prefix {prefix} has {field} = {ours}, this drive {drive}");
+        let theirs =
+            format!("controller on prefix {prefix} has {field} = {ours}, this drive {drive}");
         assert!(line.contains(&theirs), "{set}: want {theirs:?}\n{line}");
         plant.signal(SIGINT);
         let (status, _, stderr) = plant.finish();
         assert!(status.success(), "{set}: {status}\n{stderr}");
-        assert_eq!(hooks(&stderr), ["shutdown"], "{set}: never configured\n{stderr}");
+        assert_eq!(
+            hooks(&stderr),
+            ["shutdown"],
+            "{set}: never configured\n{stderr}"
+        );
         assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
     }
 }
@@ -421,10 +462,17 @@ fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_an
         let prefix = unique_prefix(&format!("inject-{backend}"));
         let record = tmp(&format!("inject-{backend}.csv"));
         let mut cmd = bins::controller();
-        cmd.args(["--preset", "faraman-at2", "--backend", backend, "--service-prefix", &prefix])
-            .args(inject)
-            .arg("--record")
-            .arg(&record);
+        cmd.args([
+            "--preset",
+            "faraman-at2",
+            "--backend",
+            backend,
+            "--service-prefix",
+            &prefix,
+        ])
+        .args(inject)
+        .arg("--record")
+        .arg(&record);
         if backend == "iceoryx2" {
             cmd.arg("--spawn-plant");
         }
@@ -433,7 +481,9 @@ fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_an
         assert!(!out.status.success(), "{backend}: must fail\n{err}");
         // The read latched at t = 2.000 s answers the command of cycle 1999.
         assert!(
-            err.contains("error: cycle 2000: drive fault: device (axis 1: encoder: injected read failure)"),
+            err.contains(
+                "error: cycle 2000: drive fault: device (axis 1: encoder: injected read failure)"
+            ),
             "{backend}\n{err}"
         );
         let text = std::fs::read_to_string(&record).expect("recording");
@@ -443,7 +493,13 @@ fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_an
             // The drive: error, then the safe output, and nothing more until shutdown.
             assert_eq!(
                 hooks(&err),
-                ["configure", "activate", "error: axis 1: encoder: injected read failure", "safe stop (device)", "shutdown"],
+                [
+                    "configure",
+                    "activate",
+                    "error: axis 1: encoder: injected read failure",
+                    "safe stop (device)",
+                    "shutdown"
+                ],
                 "{err}"
             );
         }

@@ -171,10 +171,18 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
             } else {
                 hal::message::ENCODER_LINEAR
             },
-            encoder_lines: if rotary { a.encoder_lines.unwrap_or(0) } else { 0 },
+            encoder_lines: if rotary {
+                a.encoder_lines.unwrap_or(0)
+            } else {
+                0
+            },
             quadrature: if rotary { 4 } else { 0 },
             counter_bits: encoder.counter_bits,
-            gear_ratio: if rotary { a.gear_ratio.unwrap_or(0.0) } else { 0.0 },
+            gear_ratio: if rotary {
+                a.gear_ratio.unwrap_or(0.0)
+            } else {
+                0.0
+            },
             resolution_m: if rotary {
                 0.0
             } else {
@@ -475,10 +483,8 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
                     }
                     Some(crate::Injection {
                         read_fail_axis: i.read_fail_axis,
-                        read_fail_at_s: c.non_negative(
-                            "plant.inject.read_fail_at_s",
-                            i.read_fail_at_s,
-                        )?,
+                        read_fail_at_s: c
+                            .non_negative("plant.inject.read_fail_at_s", i.read_fail_at_s)?,
                     })
                 }
             },

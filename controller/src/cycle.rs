@@ -7,9 +7,7 @@
 //! reproducible). Nothing here allocates.
 
 use config::{AxisKind, Preset};
-use hal::message::{
-    FLAG_ENABLE, VERDICT_ACCEPTED, VERDICT_DEVICE_ERROR, WireDeviceError,
-};
+use hal::message::{FLAG_ENABLE, VERDICT_ACCEPTED, VERDICT_DEVICE_ERROR, WireDeviceError};
 use hal::{
     CommandMode, DriveBackend, DriveCommand, DriveFeedback, EncoderDecoder, Faults, HalError,
     Identity, MAX_AXES, SessionRequest,
@@ -97,8 +95,14 @@ pub enum StartError {
     #[error("the {peer} refused the session without naming a difference (verdict {verdict})")]
     Refused { peer: String, verdict: u32 },
     #[error("the {peer} could not configure its device: {error}")]
-    Device { peer: String, error: WireDeviceError },
-    #[error("the {peer} reports faults at the handshake: {faults}{}", device_detail(error))]
+    Device {
+        peer: String,
+        error: WireDeviceError,
+    },
+    #[error(
+        "the {peer} reports faults at the handshake: {faults}{}",
+        device_detail(error)
+    )]
     Fault {
         peer: String,
         faults: Faults,

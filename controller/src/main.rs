@@ -8,8 +8,8 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use clap::Parser;
@@ -21,8 +21,11 @@ use controller::report::{RecordingSummary, Summary};
 use controller::rt::{self, RtSettings};
 use controller::runtime::{self, Ending, OverrunPolicy, Pacing};
 use controller::timing::TimingStats;
-use hal::{DriveBackend, InProcess};
-use plant_sim::SimPlant;
+
+mod app;
+
+use app::backend::{backend_name, open_backend};
+use app::child::PlantChild;
 
 /// Runs the TDC control service on a preset (default: the embedded 1-DOF arm).
 #[derive(Debug, Parser)]
@@ -87,183 +90,6 @@ fn load(cli: &Cli) -> Result<Preset, ConfigError> {
         overrides.push(format!("controller.duration_s={d:?}"));
     }
     cli.preset.load(&overrides)
-}
-
-/// Opened on the loop thread that uses it: iceoryx2's ports are not `Send`.
-type Backend = Box<dyn DriveBackend>;
-
-fn backend_name(kind: BackendKind) -> &'static str {
-    match kind {
-        BackendKind::InProcess => "in-process",
-        BackendKind::Iceoryx2 => "iceoryx2",
-    }
-}
-
-/// Opens the configured backend; for a drive in another process, waits until it is
-/// there (`keep_waiting` returning false gives up early, e.g. on Ctrl-C).
-fn open_backend(
-    preset: &Preset,
-    startup_timeout: Duration,
-    keep_waiting: &mut dyn FnMut() -> Result<(), AppError>,
-) -> Result<Backend, AppError> {
-    match preset.runtime.backend {
-        BackendKind::InProcess => {
-            // The simulated drive's watchdog in real time, on the same rule as
-            // plant-sim's: a stall of the loop longer than it ends in the safe output,
-            // as with a real drive.
-            let watchdog = match preset.runtime.mode {
-                Mode::Realtime => preset.runtime.watchdog_s,
-                Mode::Lockstep => None,
-            };
-            let server = SimPlant::server(preset, watchdog).map_err(|e| {
-                AppError::Startup(format!("preset {}: simulated drive: {e}", preset.name()))
-            })?;
-            Ok(Box::new(InProcess::new(server)))
-        }
-        #[cfg(feature = "iceoryx2")]
-        BackendKind::Iceoryx2 => {
-            use hal::ipc::{ControllerEnd, IpcConfig};
-            let end = ControllerEnd::open(
-                &IpcConfig::new(preset.runtime.service_prefix()),
-                Duration::from_secs_f64(preset.runtime.exchange_timeout_s),
-                startup_timeout,
-            )
-            .map_err(|e| AppError::Startup(e.to_string()))?;
-            let mut aborted = None;
-            let waited = end.wait_for_drive(|| match keep_waiting() {
-                Ok(()) => true,
-                Err(e) => {
-                    aborted = Some(e);
-                    false
-                }
-            });
-            if let Some(e) = aborted {
-                return Err(e);
-            }
-            waited.map_err(|e| AppError::Startup(e.to_string()))?;
-            // Start-up, before the loop: the one line that says the pair has met.
-            tracing::info!(service_prefix = end.service_prefix(), "drive connected");
-            Ok(Box::new(end))
-        }
-        #[cfg(not(feature = "iceoryx2"))]
-        BackendKind::Iceoryx2 => {
-            let _ = (startup_timeout, keep_waiting);
-            Err(AppError::Startup(
-                "runtime.backend = \"iceoryx2\": this build has no shared-memory backend \
-                 (build the controller with its default feature `iceoryx2`)"
-                    .into(),
-            ))
-        }
-    }
-}
-
-/// plant-sim as a child process: in its own process group, so that the terminal's
-/// Ctrl-C reaches only the controller, which disables the drive before it stops the
-/// child; and killed by the kernel if the controller dies first.
-struct PlantChild {
-    child: Arc<Mutex<std::process::Child>>,
-}
-
-impl PlantChild {
-    fn spawn(cli: &Cli, preset: &Preset) -> Result<Self, AppError> {
-        use std::os::unix::process::CommandExt;
-        let exe = match &cli.plant_sim {
-            Some(p) => p.clone(),
-            None => std::env::current_exe()
-                .map_err(|e| AppError::Startup(format!("cannot locate this executable: {e}")))?
-                .with_file_name("plant-sim"),
-        };
-        if !exe.is_file() {
-            return Err(AppError::Startup(format!(
-                "--spawn-plant: no plant-sim at {}: build it with `cargo build --release` \
-                 (or give --plant-sim PATH)",
-                exe.display()
-            )));
-        }
-        let mut cmd = std::process::Command::new(&exe);
-        match &cli.preset.config {
-            Some(path) => cmd.arg("--config").arg(path),
-            None => cmd.arg("--preset").arg(&cli.preset.preset),
-        };
-        for s in &cli.preset.set {
-            cmd.arg("--set").arg(s);
-        }
-        let mode = match preset.runtime.mode {
-            Mode::Lockstep => "lockstep",
-            Mode::Realtime => "realtime",
-        };
-        cmd.arg("--service-prefix")
-            .arg(preset.runtime.service_prefix())
-            .arg("--mode")
-            .arg(mode)
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::null())
-            .process_group(0);
-        // SAFETY: prctl and getppid are async-signal-safe and touch only the child.
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                Ok(())
-            });
-        }
-        let child = cmd
-            .spawn()
-            .map_err(|e| AppError::Startup(format!("cannot start {}: {e}", exe.display())))?;
-        tracing::info!(pid = child.id(), exe = %exe.display(), "plant-sim started");
-        Ok(Self {
-            child: Arc::new(Mutex::new(child)),
-        })
-    }
-
-    /// An error if the child has exited (it should serve until stopped).
-    fn check_running(child: &Mutex<std::process::Child>) -> Result<(), AppError> {
-        let mut c = child.lock().unwrap_or_else(|p| p.into_inner());
-        match c.try_wait() {
-            Ok(None) => Ok(()),
-            Ok(Some(status)) => Err(AppError::Startup(format!(
-                "plant-sim exited ({status}) before it served; see its error above"
-            ))),
-            Err(e) => Err(AppError::Startup(format!("cannot watch plant-sim: {e}"))),
-        }
-    }
-
-    /// SIGTERM, then waits (SIGKILL after 5 s) and reaps it.
-    fn stop(&self) {
-        let mut c = self.child.lock().unwrap_or_else(|p| p.into_inner());
-        if let Ok(Some(_)) = c.try_wait() {
-            return;
-        }
-        // SAFETY: a plain syscall on our own child's pid, which is not reaped yet.
-        unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
-        let deadline = std::time::Instant::now() + Duration::from_secs(5);
-        loop {
-            match c.try_wait() {
-                Ok(Some(status)) if status.success() => {
-                    tracing::info!("plant-sim stopped");
-                    return;
-                }
-                Ok(Some(status)) => {
-                    tracing::warn!("plant-sim ended with {status}");
-                    return;
-                }
-                Ok(None) if std::time::Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-                _ => {
-                    tracing::warn!("plant-sim did not stop on SIGTERM: killing it");
-                    let _ = c.kill();
-                    let _ = c.wait();
-                    return;
-                }
-            }
-        }
-    }
-}
-
-impl Drop for PlantChild {
-    fn drop(&mut self) {
-        self.stop();
-    }
 }
 
 struct LoopResult {

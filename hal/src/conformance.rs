@@ -117,8 +117,9 @@ impl<D: DriveDevice> DriveDevice for Probe<D> {
             s.fail_read_axis
         };
         if let Some(axis) = fail {
-            return Err(DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
-                .on_axis(axis));
+            return Err(
+                DeviceError::new(DeviceErrorKind::Encoder, "injected read failure").on_axis(axis),
+            );
         }
         self.inner.read(counts, at_ns)
     }
@@ -305,7 +306,10 @@ pub fn handshake_answers_without_moving<R: Rig>(rig: &mut R) {
     assert_eq!(reply.feedback.status(), Status::SAFE_OUTPUT);
     assert_eq!(reply.feedback.fault, 0);
     let again = session(rig, 2);
-    assert_eq!(again.feedback, reply.feedback, "a second handshake: the same, unmoved");
+    assert_eq!(
+        again.feedback, reply.feedback,
+        "a second handshake: the same, unmoved"
+    );
 }
 
 pub fn exchange_answers_each_command_in_order<R: Rig>(rig: &mut R) {
@@ -316,7 +320,10 @@ pub fn exchange_answers_each_command_in_order<R: Rig>(rig: &mut R) {
     let u: Vec<f64> = (0..n).map(|i| 1.0 + i as f64).collect();
     for seq in 1..=500u64 {
         let fb = both(rig, &mut o, &enabled(seq, seq - 1, n, &u));
-        assert_eq!(fb.answers_seq, seq, "the feedback names the command it answers");
+        assert_eq!(
+            fb.answers_seq, seq,
+            "the feedback names the command it answers"
+        );
         assert_eq!(fb.status(), Status::ENABLED);
         assert_eq!(fb.fault, 0);
         assert_eq!(fb.stamp_ns, seq * PERIOD_NS, "one period per command");
@@ -341,7 +348,11 @@ pub fn disabled_command_holds_the_safe_output<R: Rig>(rig: &mut R) {
         rig.probe().hooks(),
         [Hook::Configure, Hook::Activate, Hook::Deactivate]
     );
-    assert_eq!(rig.probe().lock().writes, 1, "nothing written while disabled");
+    assert_eq!(
+        rig.probe().lock().writes,
+        1,
+        "nothing written while disabled"
+    );
 }
 
 pub fn malformed_command_is_a_fault_until_the_next_session<R: Rig>(rig: &mut R) {
@@ -370,14 +381,24 @@ pub fn malformed_command_is_a_fault_until_the_next_session<R: Rig>(rig: &mut R) 
             .exchange(&bad)
             .unwrap_or_else(|e| panic!("{what}: a malformed command is still answered: {e}"));
         assert_eq!(fb.answers_seq, 1, "{what}");
-        assert!(fb.faults().contains(Faults::BAD_COMMAND), "{what}: fault bit");
+        assert!(
+            fb.faults().contains(Faults::BAD_COMMAND),
+            "{what}: fault bit"
+        );
         assert_eq!(fb.status(), Status::SAFE_OUTPUT, "{what}: safe output");
         let next = rig
             .backend()
             .exchange(&enabled(2, 1, n, &[1.0]))
             .expect("answered");
-        assert_eq!(next.status(), Status::SAFE_OUTPUT, "{what}: safe until a new session");
-        assert!(next.faults().contains(Faults::BAD_COMMAND), "{what}: sticky");
+        assert_eq!(
+            next.status(),
+            Status::SAFE_OUTPUT,
+            "{what}: safe until a new session"
+        );
+        assert!(
+            next.faults().contains(Faults::BAD_COMMAND),
+            "{what}: sticky"
+        );
     }
     let reply = session(rig, 99);
     assert_eq!(reply.feedback.fault, 0, "a new session clears it");
@@ -390,12 +411,19 @@ pub fn a_sequence_or_stamp_that_does_not_increase_is_a_fault<R: Rig>(rig: &mut R
         ("stamp", enabled(6, 0, n, &[1.0])),
     ] {
         session(rig, 1);
-        let first = rig.backend().exchange(&enabled(5, 0, n, &[1.0])).expect("first");
+        let first = rig
+            .backend()
+            .exchange(&enabled(5, 0, n, &[1.0]))
+            .expect("first");
         assert_eq!(first.fault, 0);
         let fb = rig.backend().exchange(&replay).expect("answered");
         assert!(fb.faults().contains(Faults::SEQUENCE), "{what}: {fb:?}");
         assert_eq!(fb.status(), Status::SAFE_OUTPUT, "{what}: not applied");
-        assert!(rig.probe().hooks().contains(&Hook::SafeStop(Faults::SEQUENCE)));
+        assert!(
+            rig.probe()
+                .hooks()
+                .contains(&Hook::SafeStop(Faults::SEQUENCE))
+        );
     }
 }
 
@@ -413,8 +441,14 @@ pub fn a_new_session_starts_the_sequence_again<R: Rig>(rig: &mut R) {
         .expect("replay");
     assert!(replay.faults().contains(Faults::SEQUENCE));
     let reply = session(rig, 2);
-    assert_eq!(reply.feedback.fault, 0, "the new session starts without the old faults");
-    assert_eq!(reply.feedback.counts, replay.counts, "the drive kept its state");
+    assert_eq!(
+        reply.feedback.fault, 0,
+        "the new session starts without the old faults"
+    );
+    assert_eq!(
+        reply.feedback.counts, replay.counts,
+        "the drive kept its state"
+    );
     let fb = rig
         .backend()
         .exchange(&enabled(1, 0, n, &[1.0]))
@@ -434,7 +468,10 @@ pub fn a_restarted_drive_serves_from_its_initial_state<R: Rig>(rig: &mut R) {
     }
     rig.restart_drive(None);
     let reply = session(rig, 2);
-    assert_eq!(reply.feedback.counts, initial.feedback.counts, "a fresh drive");
+    assert_eq!(
+        reply.feedback.counts, initial.feedback.counts,
+        "a fresh drive"
+    );
     let mut o = oracle(rig);
     o.session(&request(rig, 2));
     for seq in 21..=30 {
@@ -462,26 +499,47 @@ pub fn stamp_gaps_advance_the_drive_and_hold_the_output<R: Rig>(rig: &mut R) {
             "latched one period after the stamp"
         );
     }
-    assert_eq!(rig.probe().lock().writes, 60, "one write per command, gaps or not");
+    assert_eq!(
+        rig.probe().lock().writes,
+        60,
+        "one write per command, gaps or not"
+    );
 }
 
 pub fn the_watchdog_holds_the_safe_output_when_commands_stop<R: Rig>(rig: &mut R) {
     rig.restart_drive(Some(Duration::from_millis(20)));
     let n = axes(rig);
     session(rig, 1);
-    let fb = rig.backend().exchange(&enabled(1, 0, n, &[1.0])).expect("enabled");
+    let fb = rig
+        .backend()
+        .exchange(&enabled(1, 0, n, &[1.0]))
+        .expect("enabled");
     assert_eq!(fb.fault, 0);
     std::thread::sleep(Duration::from_millis(150));
-    let late = rig.backend().exchange(&enabled(2, 1, n, &[1.0])).expect("answered");
+    let late = rig
+        .backend()
+        .exchange(&enabled(2, 1, n, &[1.0]))
+        .expect("answered");
     assert!(late.faults().contains(Faults::WATCHDOG), "{late:?}");
-    assert_eq!(late.status(), Status::SAFE_OUTPUT, "a late command is not applied");
+    assert_eq!(
+        late.status(),
+        Status::SAFE_OUTPUT,
+        "a late command is not applied"
+    );
     assert_eq!(
         rig.probe().hooks(),
-        [Hook::Configure, Hook::Activate, Hook::SafeStop(Faults::WATCHDOG)]
+        [
+            Hook::Configure,
+            Hook::Activate,
+            Hook::SafeStop(Faults::WATCHDOG)
+        ]
     );
     let reply = session(rig, 2);
     assert_eq!(reply.feedback.fault, 0, "until a new session");
-    let fb = rig.backend().exchange(&enabled(1, 0, n, &[1.0])).expect("again");
+    let fb = rig
+        .backend()
+        .exchange(&enabled(1, 0, n, &[1.0]))
+        .expect("again");
     assert_eq!(fb.status(), Status::ENABLED);
     // A disabling command disarms it: the drive already holds its safe output.
     rig.backend()
@@ -490,19 +548,27 @@ pub fn the_watchdog_holds_the_safe_output_when_commands_stop<R: Rig>(rig: &mut R
     std::thread::sleep(Duration::from_millis(100));
     let fb = rig
         .backend()
-        .exchange(&DriveCommand::zeroed(3, 2 * PERIOD_NS, CommandMode::Torque, n))
+        .exchange(&DriveCommand::zeroed(
+            3,
+            2 * PERIOD_NS,
+            CommandMode::Torque,
+            n,
+        ))
         .expect("disabled");
     assert_eq!(fb.fault, 0, "a disabled drive has no watchdog");
 }
 
-pub fn a_device_error_is_reported_with_axis_and_reason_and_stops_the_output<R: Rig>(
-    rig: &mut R,
-) {
+pub fn a_device_error_is_reported_with_axis_and_reason_and_stops_the_output<R: Rig>(rig: &mut R) {
     let n = axes(rig);
     session(rig, 1);
-    rig.backend().exchange(&enabled(1, 0, n, &[1.0])).expect("ok");
+    rig.backend()
+        .exchange(&enabled(1, 0, n, &[1.0]))
+        .expect("ok");
     rig.probe().lock().fail_read_axis = Some(n - 1);
-    let fb = rig.backend().exchange(&enabled(2, 1, n, &[1.0])).expect("answered");
+    let fb = rig
+        .backend()
+        .exchange(&enabled(2, 1, n, &[1.0]))
+        .expect("answered");
     assert!(fb.faults().contains(Faults::DEVICE), "{fb:?}");
     assert_eq!(fb.error.axis(), Some(n - 1));
     assert_eq!(fb.error.kind(), Some(DeviceErrorKind::Encoder));
@@ -510,12 +576,22 @@ pub fn a_device_error_is_reported_with_axis_and_reason_and_stops_the_output<R: R
     let hooks = rig.probe().hooks();
     assert_eq!(
         &hooks[hooks.len() - 2..],
-        [Hook::OnError(DeviceErrorKind::Encoder), Hook::SafeStop(Faults::DEVICE)]
+        [
+            Hook::OnError(DeviceErrorKind::Encoder),
+            Hook::SafeStop(Faults::DEVICE)
+        ]
     );
     let writes = rig.probe().lock().writes;
-    let fb = rig.backend().exchange(&enabled(3, 2, n, &[1.0])).expect("answered");
+    let fb = rig
+        .backend()
+        .exchange(&enabled(3, 2, n, &[1.0]))
+        .expect("answered");
     assert_eq!(fb.status(), Status::SAFE_OUTPUT);
-    assert_eq!(rig.probe().lock().writes, writes, "nothing written after the fault");
+    assert_eq!(
+        rig.probe().lock().writes,
+        writes,
+        "nothing written after the fault"
+    );
     rig.probe().lock().fail_read_axis = None;
     assert_eq!(session(rig, 2).feedback.fault, 0);
 }
@@ -523,11 +599,17 @@ pub fn a_device_error_is_reported_with_axis_and_reason_and_stops_the_output<R: R
 pub fn lifecycle_hooks_come_in_the_documented_order<R: Rig>(rig: &mut R) {
     let n = axes(rig);
     session(rig, 1);
-    rig.backend().exchange(&enabled(1, 0, n, &[1.0])).expect("1");
-    rig.backend().exchange(&enabled(2, 1, n, &[1.0])).expect("2");
+    rig.backend()
+        .exchange(&enabled(1, 0, n, &[1.0]))
+        .expect("1");
+    rig.backend()
+        .exchange(&enabled(2, 1, n, &[1.0]))
+        .expect("2");
     // A new session while active: deactivate, then configure.
     session(rig, 2);
-    rig.backend().exchange(&enabled(1, 0, n, &[1.0])).expect("1");
+    rig.backend()
+        .exchange(&enabled(1, 0, n, &[1.0]))
+        .expect("1");
     rig.backend()
         .exchange(&DriveCommand::zeroed(2, PERIOD_NS, CommandMode::Torque, n))
         .expect("off");
@@ -547,14 +629,23 @@ pub fn lifecycle_hooks_come_in_the_documented_order<R: Rig>(rig: &mut R) {
     );
 }
 
+/// A field's name and how to change it.
+type Change = (&'static str, fn(&mut DriveConfig));
+
 pub fn every_configuration_mismatch_is_refused<R: Rig>(rig: &mut R) {
     let own = rig.config();
-    let changes: [(&str, fn(&mut DriveConfig)); 9] = [
-        ("drive.axis[0].encoder_lines", |c| c.axis[0].encoder_lines = 1024),
+    let changes: [Change; 9] = [
+        ("drive.axis[0].encoder_lines", |c| {
+            c.axis[0].encoder_lines = 1024
+        }),
         ("drive.axis[0].gear_ratio", |c| c.axis[0].gear_ratio = 100.0),
         ("drive.axis[0].encoder_sign", |c| c.axis[0].sign = -1.0),
-        ("drive.axis[0].counter_bits", |c| c.axis[0].counter_bits = 16),
-        ("drive.axis[0].command_limit", |c| c.axis[0].command_limit = 5.0),
+        ("drive.axis[0].counter_bits", |c| {
+            c.axis[0].counter_bits = 16
+        }),
+        ("drive.axis[0].command_limit", |c| {
+            c.axis[0].command_limit = 5.0
+        }),
         ("drive.axis[0].encoder_offset", |c| c.axis[0].offset = 0.25),
         ("controller.period_s", |c| c.period_ns = 2 * PERIOD_NS),
         ("drive.mode", |c| c.mode = CommandMode::Voltage as u32),
@@ -570,8 +661,14 @@ pub fn every_configuration_mismatch_is_refused<R: Rig>(rig: &mut R) {
         assert_eq!(d.len(), 1, "{field}: {d:?}");
         assert_eq!(d[0].field, field);
         let n = axes(rig);
-        let fb = rig.backend().exchange(&enabled(1, 0, n, &[1.0])).expect("answered");
-        assert!(fb.faults().contains(Faults::NO_SESSION), "{field}: no session");
+        let fb = rig
+            .backend()
+            .exchange(&enabled(1, 0, n, &[1.0]))
+            .expect("answered");
+        assert!(
+            fb.faults().contains(Faults::NO_SESSION),
+            "{field}: no session"
+        );
         assert_eq!(fb.status(), Status::SAFE_OUTPUT);
     }
     assert!(

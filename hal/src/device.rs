@@ -63,9 +63,7 @@ impl DeviceError {
     pub fn to_wire(&self) -> WireDeviceError {
         WireDeviceError {
             kind: self.kind as u32,
-            axis: self
-                .axis
-                .map_or(WireDeviceError::WHOLE_DRIVE, u32::from),
+            axis: self.axis.map_or(WireDeviceError::WHOLE_DRIVE, u32::from),
             code: self.code,
             reserved: 0,
             detail: crate::message::fixed_bytes::<DETAIL_BYTES>(self.detail),

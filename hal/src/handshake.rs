@@ -104,7 +104,11 @@ fn axis_numbers(a: &AxisConfig, b: &AxisConfig, diff: &mut dyn FnMut(&str, Strin
         a.quadrature.to_string(),
         b.quadrature.to_string(),
     );
-    diff("gear_ratio", a.gear_ratio.to_string(), b.gear_ratio.to_string());
+    diff(
+        "gear_ratio",
+        a.gear_ratio.to_string(),
+        b.gear_ratio.to_string(),
+    );
     diff(
         "encoder_resolution_m",
         a.resolution_m.to_string(),
@@ -209,13 +213,23 @@ pub fn validate(config: &DriveConfig) -> Result<(), ConfigInvalid> {
                     );
                 }
             }
-            other => return bad(key("encoder"), other.to_string(), "rotary (1) or linear (2)"),
+            other => {
+                return bad(
+                    key("encoder"),
+                    other.to_string(),
+                    "rotary (1) or linear (2)",
+                );
+            }
         }
         if a.sign != 1.0 && a.sign != -1.0 {
             return bad(key("encoder_sign"), a.sign.to_string(), "must be 1 or -1");
         }
         if !a.offset.is_finite() {
-            return bad(key("encoder_offset"), a.offset.to_string(), "must be finite");
+            return bad(
+                key("encoder_offset"),
+                a.offset.to_string(),
+                "must be finite",
+            );
         }
         if !(2..=32).contains(&a.counter_bits) {
             return bad(
@@ -273,14 +287,55 @@ pub(crate) mod tests {
         let ours = rotary(2);
         assert_eq!(validate(&ours), Ok(()));
         assert!(differences(&ours, &ours).is_empty());
-        let cases: [(&str, fn(&mut DriveConfig), &str, &str); 8] = [
-            ("drive.axis[0].encoder_lines", |c| c.axis[0].encoder_lines = 1024, "2048", "1024"),
-            ("drive.axis[1].gear_ratio", |c| c.axis[1].gear_ratio = 100.0, "120", "100"),
-            ("drive.axis[0].encoder_sign", |c| c.axis[0].sign = -1.0, "1", "-1"),
-            ("drive.axis[1].counter_bits", |c| c.axis[1].counter_bits = 16, "32", "16"),
-            ("controller.period_s", |c| c.period_ns = 2_000_000, "0.001", "0.002"),
-            ("drive.axis[0].command_limit", |c| c.axis[0].command_limit = 5.0, "100", "5"),
-            ("drive.mode", |c| c.mode = CommandMode::Voltage as u32, "torque", "voltage"),
+        type Case = (
+            &'static str,
+            fn(&mut DriveConfig),
+            &'static str,
+            &'static str,
+        );
+        let cases: [Case; 8] = [
+            (
+                "drive.axis[0].encoder_lines",
+                |c| c.axis[0].encoder_lines = 1024,
+                "2048",
+                "1024",
+            ),
+            (
+                "drive.axis[1].gear_ratio",
+                |c| c.axis[1].gear_ratio = 100.0,
+                "120",
+                "100",
+            ),
+            (
+                "drive.axis[0].encoder_sign",
+                |c| c.axis[0].sign = -1.0,
+                "1",
+                "-1",
+            ),
+            (
+                "drive.axis[1].counter_bits",
+                |c| c.axis[1].counter_bits = 16,
+                "32",
+                "16",
+            ),
+            (
+                "controller.period_s",
+                |c| c.period_ns = 2_000_000,
+                "0.001",
+                "0.002",
+            ),
+            (
+                "drive.axis[0].command_limit",
+                |c| c.axis[0].command_limit = 5.0,
+                "100",
+                "5",
+            ),
+            (
+                "drive.mode",
+                |c| c.mode = CommandMode::Voltage as u32,
+                "torque",
+                "voltage",
+            ),
             ("number of drive axes", |c| c.axes = 3, "2", "3"),
         ];
         for (field, change, a, b) in cases {
@@ -294,7 +349,11 @@ pub(crate) mod tests {
         let mut theirs = ours;
         theirs.axis[0].encoder_lines = 1024;
         assert_eq!(
-            describe("drive on prefix lab1", "this controller", &differences(&ours, &theirs)),
+            describe(
+                "drive on prefix lab1",
+                "this controller",
+                &differences(&ours, &theirs)
+            ),
             "drive on prefix lab1 has drive.axis[0].encoder_lines = 1024, this controller 2048"
         );
     }
@@ -321,9 +380,15 @@ pub(crate) mod tests {
         assert_eq!(e.field, "drive.axis[0].counter_bits");
         let mut c = rotary(1);
         c.axes = 0;
-        assert_eq!(validate(&c).expect_err("0 axes").field, "number of drive axes");
+        assert_eq!(
+            validate(&c).expect_err("0 axes").field,
+            "number of drive axes"
+        );
         let mut c = rotary(1);
         c.period_ns = 0;
-        assert_eq!(validate(&c).expect_err("period").field, "controller.period_s");
+        assert_eq!(
+            validate(&c).expect_err("period").field,
+            "controller.period_s"
+        );
     }
 }

@@ -115,13 +115,25 @@ impl fmt::Display for Faults {
                 f.write_str(", ")?;
             }
             for c in name.chars() {
-                let c = if c == '_' { ' ' } else { c.to_ascii_lowercase() };
+                let c = if c == '_' {
+                    ' '
+                } else {
+                    c.to_ascii_lowercase()
+                };
                 fmt::Write::write_char(f, c)?;
             }
         }
         let unknown = self.bits() & !Self::all().bits();
         if unknown != 0 {
-            write!(f, "{}unknown {unknown:#x}", if self.0.0 & Self::all().bits() != 0 { ", " } else { "" })?;
+            write!(
+                f,
+                "{}unknown {unknown:#x}",
+                if self.0.0 & Self::all().bits() != 0 {
+                    ", "
+                } else {
+                    ""
+                }
+            )?;
         }
         Ok(())
     }

@@ -33,11 +33,14 @@ use crate::device::{DeviceError, DriveDevice};
 use crate::handshake::{self, ConfigInvalid};
 use crate::message::{
     CommandMode, DriveCommand, DriveConfig, DriveFeedback, Faults, Identity, MAX_AXES,
-    SessionReply, SessionRequest, Status, VERDICT_ACCEPTED, VERDICT_DEVICE_ERROR,
-    VERDICT_MISMATCH, WireDeviceError,
+    SessionReply, SessionRequest, Status, VERDICT_ACCEPTED, VERDICT_DEVICE_ERROR, VERDICT_MISMATCH,
+    WireDeviceError,
 };
 
 /// Something a person should hear of, queued by the server for the transport's logger.
+// Queued by value in a fixed ring (no heap on the serving path); the refused
+// configuration is what the logger needs to name the differences.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum DriveEvent {
     /// A session began; the device is configured.
@@ -323,15 +326,14 @@ impl<D: DriveDevice> DriveServer<D> {
         let mut applied = false;
         let mut limited = false;
         if valid && in_order {
-            match (command.is_enabled(), self.state) {
-                (true, State::Ready) => {
-                    if self.activate() {
-                        (applied, limited) = self.write(&command.value, apply_at);
-                    }
-                }
-                (true, State::Active) => (applied, limited) = self.write(&command.value, apply_at),
-                (false, State::Active) => self.deactivate(),
-                _ => {}
+            let enabled = command.is_enabled();
+            if enabled && self.state == State::Ready {
+                self.activate();
+            }
+            if enabled && self.state == State::Active {
+                (applied, limited) = self.write(&command.value, apply_at);
+            } else if !enabled && self.state == State::Active {
+                self.deactivate();
             }
         }
         self.read(apply_at + self.period_ns);
@@ -565,8 +567,13 @@ pub(crate) mod tests {
     }
 
     fn server(watchdog: Option<u64>) -> DriveServer<Log> {
-        let mut s = DriveServer::new(Log::default(), rotary(1), Identity::new("log", "0"), watchdog)
-            .expect("valid");
+        let mut s = DriveServer::new(
+            Log::default(),
+            rotary(1),
+            Identity::new("log", "0"),
+            watchdog,
+        )
+        .expect("valid");
         let reply = s.on_session(&request(rotary(1)), 0);
         assert_eq!(reply.verdict, VERDICT_ACCEPTED);
         s
@@ -588,7 +595,11 @@ pub(crate) mod tests {
             .collect();
         assert_eq!(
             writes,
-            [Call::Write(2.0, 0), Call::Write(5.0, 4 * MS), Call::Write(7.0, 5 * MS)]
+            [
+                Call::Write(2.0, 0),
+                Call::Write(5.0, 4 * MS),
+                Call::Write(7.0, 5 * MS)
+            ]
         );
         // 2.0 held for 4 ms, then 5.0 for one period.
         assert_eq!(fb.counts[0], 13);
@@ -604,7 +615,9 @@ pub(crate) mod tests {
         s.poll(51 * MS);
         assert_eq!(s.state(), State::Faulted);
         assert!(
-            s.device().calls.contains(&Call::SafeStop(Faults::WATCHDOG, 50 * MS)),
+            s.device()
+                .calls
+                .contains(&Call::SafeStop(Faults::WATCHDOG, 50 * MS)),
             "{:?}",
             s.device().calls
         );
@@ -625,7 +638,10 @@ pub(crate) mod tests {
         let mut s = server(Some(50 * MS));
         s.on_command(&enabled(1, 0, 1.0), 0);
         s.on_command(&enabled(2, MS, 1.0), MS);
-        s.on_command(&DriveCommand::zeroed(3, 2 * MS, CommandMode::Torque, 1), 2 * MS);
+        s.on_command(
+            &DriveCommand::zeroed(3, 2 * MS, CommandMode::Torque, 1),
+            2 * MS,
+        );
         s.on_command(&enabled(4, 3 * MS, 1.0), 3 * MS);
         s.shutdown();
         let hooks: Vec<_> = s
@@ -666,8 +682,16 @@ pub(crate) mod tests {
             &[Call::OnError, Call::SafeStop(Faults::DEVICE, 3 * MS)]
         );
         let fb = s.on_command(&enabled(4, 3 * MS, 1.0), 3 * MS);
-        assert_eq!(fb.status(), Status::SAFE_OUTPUT, "faulted until a new session");
-        assert!(!s.device().calls[n..].iter().any(|c| matches!(c, Call::Write(..))));
+        assert_eq!(
+            fb.status(),
+            Status::SAFE_OUTPUT,
+            "faulted until a new session"
+        );
+        assert!(
+            !s.device().calls[n..]
+                .iter()
+                .any(|c| matches!(c, Call::Write(..)))
+        );
     }
 
     #[test]
@@ -683,7 +707,10 @@ pub(crate) mod tests {
         let fb = s.on_command(&enabled(1, 0, 1.0), 0);
         assert!(fb.faults().contains(Faults::NO_SESSION));
         assert_eq!(fb.status(), Status::SAFE_OUTPUT);
-        assert!(matches!(s.pop_event(), Some(DriveEvent::SessionRefused { .. })));
+        assert!(matches!(
+            s.pop_event(),
+            Some(DriveEvent::SessionRefused { .. })
+        ));
     }
 
     #[test]
@@ -695,8 +722,13 @@ pub(crate) mod tests {
         c.period_ns = 0;
         assert!(DriveServer::new(Log::default(), c, Identity::new("x", "0"), None).is_err());
         assert!(
-            DriveServer::new(Log::default(), rotary(1), Identity::new("x", "0"), Some(1000))
-                .is_err(),
+            DriveServer::new(
+                Log::default(),
+                rotary(1),
+                Identity::new("x", "0"),
+                Some(1000)
+            )
+            .is_err(),
             "a watchdog shorter than a period"
         );
     }

@@ -69,12 +69,20 @@ fn bench(c: &mut Criterion) {
         t: 0.0,
     };
     let mut plant = SimPlant::from_preset(&p).expect("simulated plant");
-    let period = p.controller.period_s;
+    plant.configure(&p.drive_config()).expect("configure");
+    let period_ns = (p.controller.period_s * 1e9).round() as u64;
+    let mut at = 0u64;
+    let mut counts = [0u32; 3];
     let mut group = c.benchmark_group("arm_period");
+    // One control period as the drive server runs it: write the command at `at`, read
+    // the counts a period later (the world integrated in between).
     group.bench_function("advance_1ms", |b| {
         b.iter(|| {
             let u = driver.command(&plant);
-            black_box(plant.advance(black_box(&u[..3]), period))
+            let w = plant.write(black_box(&u[..3]), at).expect("write");
+            at += period_ns;
+            plant.read(&mut counts, at).expect("read");
+            black_box((w, counts))
         });
     });
     let mut arm = arm;

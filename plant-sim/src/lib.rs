@@ -238,8 +238,10 @@ impl DriveDevice for SimPlant {
         if let Some(inject) = self.inject
             && self.time_ns >= (inject.read_fail_at_s * 1e9).round() as u64
         {
-            return Err(DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
-                .on_axis(inject.read_fail_axis));
+            return Err(
+                DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
+                    .on_axis(inject.read_fail_axis),
+            );
         }
         let mut x = [0.0; MAX_AXES];
         self.position(&mut x);

@@ -52,10 +52,20 @@ struct Cli {
     #[arg(long, value_parser = ["sim", "mock"], default_value = "sim")]
     device: String,
     /// Mock drive: position (rad or m) per command unit at steady state.
-    #[arg(long, value_name = "G", default_value_t = 0.01, allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_name = "G",
+        default_value_t = 0.01,
+        allow_negative_numbers = true
+    )]
     mock_gain: f64,
     /// Mock drive: time constant of the lag, ms (0: none).
-    #[arg(long, value_name = "MS", default_value_t = 10.0, allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_name = "MS",
+        default_value_t = 10.0,
+        allow_negative_numbers = true
+    )]
     mock_lag_ms: f64,
 }
 

@@ -29,9 +29,9 @@ use std::time::{Duration, Instant};
 
 use controller::NoClock;
 use controller::cycle::Controller;
+use hal::conformance::{Integrator, rig_config};
 use hal::ipc::{ControllerEnd, DeviceEnd, IpcConfig, Pacing, ServeSettings};
 use hal::message::FLAG_ENABLE;
-use hal::conformance::{Integrator, rig_config};
 use hal::{
     CommandMode, DriveBackend, DriveCommand, DriveConfig, DriveDevice, DriveFeedback, DriveServer,
 };

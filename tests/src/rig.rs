@@ -168,8 +168,8 @@ impl<D: DriveDevice + Send + 'static> IpcRig<D> {
         let config = IpcConfig::new(&unique_prefix(test));
         let (server, handle) = server(make(), axes, None);
         let drive = DriveThread::start(&config, server, pacing);
-        let backend =
-            ControllerEnd::open(&config, RIG_TIMEOUT, RIG_TIMEOUT).unwrap_or_else(|e| panic!("{e}"));
+        let backend = ControllerEnd::open(&config, RIG_TIMEOUT, RIG_TIMEOUT)
+            .unwrap_or_else(|e| panic!("{e}"));
         backend
             .wait_for_drive(|| true)
             .unwrap_or_else(|e| panic!("{e}"));

@@ -79,6 +79,9 @@ pub struct DeviceEnd {
 }
 
 /// A message for the drive.
+// Both are fixed-size messages copied by value off shared memory; boxing the larger
+// would put a heap allocation on the serving path.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Received {
     Command(DriveCommand),
@@ -221,7 +224,9 @@ impl DeviceEnd {
                 .wait_for(now, deadline, self.ep.spin, |ep| ep.try_receive_any())?;
             let spun = got
                 .as_ref()
-                .map_or(self.ep.spin, |(_, t)| t.saturating_duration_since(spin_start))
+                .map_or(self.ep.spin, |(_, t)| {
+                    t.saturating_duration_since(spin_start)
+                })
                 .min(self.ep.spin);
             report.poll_ns += spun.as_nanos() as u64;
             return Ok(got.map(|(m, _)| m));
@@ -231,7 +236,10 @@ impl DeviceEnd {
         // by the event costs what this wait exists to avoid). The estimate is the
         // earliest arrival seen, so a command rarely comes sooner; a handshake that does
         // waits at most until then.
-        let wake = due.checked_sub(settings.wake_early).unwrap_or(now).min(deadline);
+        let wake = due
+            .checked_sub(settings.wake_early)
+            .unwrap_or(now)
+            .min(deadline);
         if wake > now {
             if let Some(m) = self.ep.try_receive_any()? {
                 return Ok(Some(m));

@@ -11,8 +11,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::{
-    CallbackProgression, NodeName, PortFactory as _, ServiceName, SignalHandlingMode,
-    ZeroCopySend, ipc,
+    CallbackProgression, NodeName, PortFactory as _, ServiceName, SignalHandlingMode, ZeroCopySend,
+    ipc,
 };
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
@@ -255,9 +255,7 @@ fn send_on<T: Debug + ZeroCopySend + Copy + 'static>(
         .map_err(|_| HalError::new(ErrorKind::Transport, "cannot send the sample"))
 }
 
-fn receive_on<T: Debug + ZeroCopySend + Copy + 'static>(
-    rx: &Rx<T>,
-) -> Result<Option<T>, HalError> {
+fn receive_on<T: Debug + ZeroCopySend + Copy + 'static>(rx: &Rx<T>) -> Result<Option<T>, HalError> {
     match rx.subscriber.receive() {
         Ok(Some(sample)) => Ok(Some(*sample.payload())),
         Ok(None) => Ok(None),
@@ -453,8 +451,18 @@ where
         alive
             && self.inp.service.dynamic_config().number_of_publishers() > 0
             && self.out.service.dynamic_config().number_of_subscribers() > 0
-            && self.session_in.service.dynamic_config().number_of_publishers() > 0
-            && self.session_out.service.dynamic_config().number_of_subscribers() > 0
+            && self
+                .session_in
+                .service
+                .dynamic_config()
+                .number_of_publishers()
+                > 0
+            && self
+                .session_out
+                .service
+                .dynamic_config()
+                .number_of_subscribers()
+                > 0
     }
 
     /// Drops every message waiting in both subscribers.

@@ -112,8 +112,12 @@ fn realtime_serving_advances_by_the_command_stamps_not_by_message_arrival() {
 #[test]
 fn a_missing_drive_is_named_with_the_prefix() {
     let config = prefix("missing");
-    let ctl = ControllerEnd::open(&config, Duration::from_millis(50), Duration::from_millis(50))
-        .expect("controller end");
+    let ctl = ControllerEnd::open(
+        &config,
+        Duration::from_millis(50),
+        Duration::from_millis(50),
+    )
+    .expect("controller end");
     let err = ctl.wait_for_drive(|| true).expect_err("no drive");
     let text = err.to_string();
     assert!(text.contains(&config.service_prefix), "{text}");
