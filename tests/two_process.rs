@@ -552,3 +552,40 @@ fn a_stalled_controller_trips_the_drive_watchdog_into_its_safe_output() {
     assert!(stderr.contains("watchdog_trips=1"), "{stderr}");
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
 }
+
+#[test]
+fn plant_sim_serves_a_mock_drive_to_the_end_of_a_run() {
+    // The mock drive (no physics) behind the same channels and handshake: the run
+    // completes (the mock does not track like the arm; the figures are not the point).
+    let prefix = unique_prefix("mock-drive");
+    let mut plant = Running::spawn(bins::plant_sim().args([
+        "--service-prefix",
+        &prefix,
+        "--device",
+        "mock",
+        "--mock-lag-ms",
+        "5",
+    ]));
+    plant.wait_for_line("serving", PATIENCE);
+    let out = run_ok(bins::controller().args([
+        "--backend",
+        "iceoryx2",
+        "--service-prefix",
+        &prefix,
+        "--duration-s",
+        "2",
+    ]));
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("2000 cycles"), "{table}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("session agreed drive=plant-sim mock"), "{err}");
+    plant.signal(SIGINT);
+    let (status, _, stderr) = plant.finish();
+    assert!(status.success(), "{stderr}");
+    assert_eq!(
+        hooks(&stderr),
+        ["configure", "activate", "deactivate", "shutdown"],
+        "{stderr}"
+    );
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}

@@ -1,0 +1,402 @@
+//! Validates `[plant]`: the model (pendulum, JTM10, RRR arm), substep, friction, start, faults.
+
+use hal::{CommandMode, MAX_AXES};
+
+use super::{Check, per_axis};
+use crate::raw::{RawFriction, RawPlant, RawPreset};
+use crate::{
+    AxisKind, AxisParams, ConfigError, DriveParams, FrictionParams, PlantModel, PlantParams,
+};
+
+/// The plant model, checked against the drive it is wired to (number and kind of axes,
+/// command mode).
+pub(super) fn model(
+    c: &Check<'_>,
+    raw: &RawPreset,
+    drive: &DriveParams,
+) -> Result<PlantModel, ConfigError> {
+    let (mode, axes, axis) = (drive.mode, drive.axes, &drive.axis);
+    let p = &raw.plant;
+    let model = match p.model.as_str() {
+        "pendulum" => {
+            let Some(pd) = &p.pendulum else {
+                return Err(c.fail(
+                    "plant.pendulum",
+                    "missing",
+                    "a [plant.pendulum] table is required for model \"pendulum\"",
+                ));
+            };
+            expect_axes(c, "plant.model", "pendulum", axes, 1)?;
+            expect_mode(c, "pendulum", mode, CommandMode::Torque)?;
+            PlantModel::Pendulum {
+                mass_kg: c.positive("plant.pendulum.mass_kg", pd.mass_kg)?,
+                length_m: c.positive("plant.pendulum.length_m", pd.length_m)?,
+                gravity_m_s2: c.non_negative("plant.pendulum.gravity_m_s2", pd.gravity_m_s2)?,
+            }
+        }
+        "jtm10" => {
+            let Some(j) = &p.jtm10 else {
+                return Err(c.fail(
+                    "plant.jtm10",
+                    "missing",
+                    "a [plant.jtm10] table is required for model \"jtm10\"",
+                ));
+            };
+            expect_axes(c, "plant.model", "jtm10", axes, 1)?;
+            expect_mode(c, "jtm10", mode, CommandMode::Voltage)?;
+            if axis[0].kind != AxisKind::Linear {
+                return Err(c.fail(
+                    "drive.axis[0].encoder",
+                    "\"rotary\"",
+                    "the JTM10 is a linear motor: \"linear\"",
+                ));
+            }
+            PlantModel::Jtm10 {
+                mass_kg: c.positive("plant.jtm10.mass_kg", j.mass_kg)?,
+                force_constant_n_per_a: c.positive(
+                    "plant.jtm10.force_constant_n_per_a",
+                    j.force_constant_n_per_a,
+                )?,
+                resistance_ohm: c.positive("plant.jtm10.resistance_ohm", j.resistance_ohm)?,
+                back_emf_v_s_per_m: c
+                    .non_negative("plant.jtm10.back_emf_v_s_per_m", j.back_emf_v_s_per_m)?,
+            }
+        }
+        "rrr-arm" => rrr_arm(c, raw, mode, &axis[..axes])?,
+        other => {
+            return Err(c.fail(
+                "plant.model",
+                format!("{other:?}"),
+                "one of \"pendulum\", \"jtm10\", \"rrr-arm\"",
+            ));
+        }
+    };
+    Ok(model)
+}
+
+/// How the plant is stepped and disturbed: substep, noise and friction, checked.
+pub(super) struct Stepping {
+    substep_s: f64,
+    noise_counts: f64,
+    friction: [FrictionParams; MAX_AXES],
+}
+
+/// The integrator substep (a whole fraction of the control period `period_s`), the
+/// sensor noise and one friction table per axis.
+pub(super) fn stepping(
+    c: &Check<'_>,
+    p: &RawPlant,
+    period_s: f64,
+    axes: usize,
+) -> Result<Stepping, ConfigError> {
+    let substep_s = c.range("plant.substep_s", p.substep_s, 1e-7, true, period_s + 1e-15)?;
+    let ratio = period_s / substep_s;
+    if (ratio - ratio.round()).abs() > 1e-6 {
+        return Err(c.fail(
+            "plant.substep_s",
+            substep_s,
+            &format!("must divide controller.period_s = {period_s} into a whole number of steps"),
+        ));
+    }
+    let noise_counts = c.range("plant.noise_counts", p.noise_counts, 0.0, true, 1e6)?;
+    if p.friction.len() != axes {
+        return Err(c.fail(
+            "plant.friction",
+            format!("{} tables", p.friction.len()),
+            &format!("one [[plant.friction]] table per axis ({axes})"),
+        ));
+    }
+    let mut friction = [FrictionParams::NONE; MAX_AXES];
+    for (i, f) in p.friction.iter().enumerate() {
+        friction[i] = friction_params(c, i, f)?;
+    }
+    Ok(Stepping {
+        substep_s,
+        noise_counts,
+        friction,
+    })
+}
+
+/// The initial joint positions; by default the trajectory's `home`.
+pub(super) fn initial_position(
+    c: &Check<'_>,
+    p: &RawPlant,
+    axes: usize,
+    home: [f64; MAX_AXES],
+) -> Result<[f64; MAX_AXES], ConfigError> {
+    per_axis(
+        c,
+        "plant.initial_position",
+        p.initial_position.as_deref(),
+        axes,
+        home,
+    )
+}
+
+/// The plant's parameters from its parts checked before, and last the injected fault.
+pub(super) fn params(
+    c: &Check<'_>,
+    p: &RawPlant,
+    model: PlantModel,
+    stepping: Stepping,
+    initial_position: [f64; MAX_AXES],
+    axes: usize,
+) -> Result<PlantParams, ConfigError> {
+    Ok(PlantParams {
+        model,
+        substep_s: stepping.substep_s,
+        seed: p.seed,
+        noise_counts: stepping.noise_counts,
+        initial_position,
+        friction: stepping.friction,
+        inject: match &p.inject {
+            None => None,
+            Some(i) => {
+                if i.read_fail_axis >= axes {
+                    return Err(c.fail(
+                        "plant.inject.read_fail_axis",
+                        i.read_fail_axis,
+                        &format!("must be an axis index, 0 to {}", axes - 1),
+                    ));
+                }
+                Some(crate::Injection {
+                    read_fail_axis: i.read_fail_axis,
+                    read_fail_at_s: c
+                        .non_negative("plant.inject.read_fail_at_s", i.read_fail_at_s)?,
+                })
+            }
+        },
+    })
+}
+
+fn expect_axes(
+    c: &Check<'_>,
+    key: &str,
+    model: &str,
+    got: usize,
+    want: usize,
+) -> Result<(), ConfigError> {
+    if got == want {
+        Ok(())
+    } else {
+        Err(c.fail(
+            key,
+            format!("{model:?} with {got} [[drive.axis]]"),
+            &format!("model {model:?} has exactly {want} axis"),
+        ))
+    }
+}
+
+fn expect_mode(
+    c: &Check<'_>,
+    model: &str,
+    got: CommandMode,
+    want: CommandMode,
+) -> Result<(), ConfigError> {
+    if got == want {
+        Ok(())
+    } else {
+        Err(c.fail(
+            "drive.mode",
+            format!("{got:?}").to_lowercase(),
+            &format!("model {model:?} takes {:?} commands", want).to_lowercase(),
+        ))
+    }
+}
+
+fn friction_params(
+    c: &Check<'_>,
+    i: usize,
+    f: &RawFriction,
+) -> Result<FrictionParams, ConfigError> {
+    let key = |k: &str| format!("plant.friction[{i}].{k}");
+    let coulomb = c.non_negative(&key("coulomb"), f.coulomb)?;
+    let stiction = match f.stiction {
+        None => coulomb,
+        Some(s) => c
+            .range(&key("stiction"), s, coulomb, true, f64::INFINITY)
+            .map_err(|_| {
+                c.fail(
+                    &key("stiction"),
+                    s,
+                    &format!("must be a finite number ≥ coulomb ({coulomb})"),
+                )
+            })?,
+    };
+    Ok(FrictionParams {
+        coulomb,
+        stiction,
+        viscous: c.non_negative(&key("viscous"), f.viscous)?,
+        stribeck_velocity: c.non_negative(&key("stribeck_velocity"), f.stribeck_velocity)?,
+    })
+}
+
+/// Model "rrr-arm": the 3-DOF spatial arm standing in for the Faraman-AT2.
+fn rrr_arm(
+    c: &Check<'_>,
+    raw: &RawPreset,
+    mode: CommandMode,
+    axis: &[AxisParams],
+) -> Result<PlantModel, ConfigError> {
+    use crate::{ARM_JOINTS, ArmLink};
+    let Some(arm) = &raw.plant.rrr_arm else {
+        return Err(c.fail(
+            "plant.rrr_arm",
+            "missing",
+            "a [plant.rrr_arm] table is required for model \"rrr-arm\"",
+        ));
+    };
+    expect_axes(c, "plant.model", "rrr-arm", axis.len(), ARM_JOINTS)?;
+    expect_mode(c, "rrr-arm", mode, CommandMode::Torque)?;
+    let mut gear_ratio = [0.0; ARM_JOINTS];
+    let mut motor_inertia_kg_m2 = [0.0; ARM_JOINTS];
+    let mut motor_continuous_torque_n_m = [0.0; ARM_JOINTS];
+    for i in 0..ARM_JOINTS {
+        if axis[i].kind != AxisKind::Rotary {
+            return Err(c.fail(
+                &format!("drive.axis[{i}].encoder"),
+                "\"linear\"",
+                "the arm's joints are revolute: \"rotary\"",
+            ));
+        }
+        let key = format!("plant.rrr_arm.gear_ratio[{i}]");
+        let g = c.range(&key, arm.gear_ratio[i], 1.0, true, 10_000.0)?;
+        let axis_gear = raw.drive.axis[i].gear_ratio.unwrap_or(f64::NAN);
+        if (g - axis_gear).abs() > 1e-12 * g || axis_gear.is_nan() {
+            return Err(c.fail(
+                &key,
+                g,
+                &format!(
+                    "must equal drive.axis[{i}].gear_ratio = {axis_gear}: the encoder sits on \
+                     the motor shaft"
+                ),
+            ));
+        }
+        gear_ratio[i] = g;
+        motor_inertia_kg_m2[i] = c.range(
+            &format!("plant.rrr_arm.motor_inertia_kg_m2[{i}]"),
+            arm.motor_inertia_kg_m2[i],
+            0.0,
+            false,
+            1.0,
+        )?;
+        let key = format!("plant.rrr_arm.motor_continuous_torque_n_m[{i}]");
+        let cont = c.positive(&key, arm.motor_continuous_torque_n_m[i])?;
+        if axis[i].command_limit < cont {
+            return Err(c.fail(
+                &format!("drive.axis[{i}].command_limit"),
+                axis[i].command_limit,
+                &format!(
+                    "the drive's peak limit must be at least the motor's continuous rating \
+                     ({key} = {cont})"
+                ),
+            ));
+        }
+        motor_continuous_torque_n_m[i] = cont;
+    }
+    let gravity_m_s2 = c.range(
+        "plant.rrr_arm.gravity_m_s2",
+        arm.gravity_m_s2,
+        0.0,
+        true,
+        100.0,
+    )?;
+    if arm.link.len() != ARM_JOINTS {
+        return Err(c.fail(
+            "plant.rrr_arm.link",
+            format!("{} tables", arm.link.len()),
+            &format!("exactly {ARM_JOINTS} [[plant.rrr_arm.link]] tables, base to tip"),
+        ));
+    }
+    let mut link = [ArmLink {
+        dh_a_m: 0.0,
+        dh_alpha_rad: 0.0,
+        dh_d_m: 0.0,
+        dh_theta_offset_rad: 0.0,
+        mass_kg: 0.0,
+        com_m: [0.0; 3],
+        inertia_kg_m2: [[0.0; 3]; 3],
+    }; ARM_JOINTS];
+    for (i, l) in arm.link.iter().enumerate() {
+        let key = |k: &str| format!("plant.rrr_arm.link[{i}].{k}");
+        let tau = std::f64::consts::TAU;
+        let mut com_m = [0.0; 3];
+        for (k, x) in l.com_m.iter().enumerate() {
+            com_m[k] = c.range(&format!("{}[{k}]", key("com_m")), *x, -10.0, true, 10.0)?;
+        }
+        let inertia_kg_m2 = l.inertia_kg_m2;
+        for (r, row) in inertia_kg_m2.iter().enumerate() {
+            for (k, v) in row.iter().enumerate() {
+                let key = format!("{}[{r}][{k}]", key("inertia_kg_m2"));
+                c.range(&key, *v, -1e3, true, 1e3)?;
+            }
+        }
+        if !is_physical_inertia(&inertia_kg_m2) {
+            return Err(c.fail(
+                &key("inertia_kg_m2"),
+                format!("{inertia_kg_m2:?}"),
+                "must be a rigid body's inertia tensor about its centre of mass: symmetric, \
+                 positive semi-definite, principal moments obeying the triangle inequality \
+                 (I1 ≤ I2 + I3)",
+            ));
+        }
+        link[i] = ArmLink {
+            dh_a_m: c.range(&key("dh_a_m"), l.dh_a_m, -10.0, true, 10.0)?,
+            dh_alpha_rad: c.range(&key("dh_alpha_rad"), l.dh_alpha_rad, -tau, true, tau)?,
+            dh_d_m: c.range(&key("dh_d_m"), l.dh_d_m, -10.0, true, 10.0)?,
+            dh_theta_offset_rad: c.range(
+                &key("dh_theta_offset_rad"),
+                l.dh_theta_offset_rad,
+                -tau,
+                true,
+                tau,
+            )?,
+            mass_kg: c.range(&key("mass_kg"), l.mass_kg, 0.0, true, 1e3)?,
+            com_m,
+            inertia_kg_m2,
+        };
+    }
+    Ok(PlantModel::RrrArm {
+        gear_ratio,
+        gravity_m_s2,
+        link,
+        motor_inertia_kg_m2,
+        motor_continuous_torque_n_m,
+    })
+}
+
+/// Whether `i` can be the inertia tensor of a rigid body about its centre of mass: it
+/// and its second moment of mass `tr(I)/2·1 − I` are symmetric positive semi-definite
+/// (the latter is the triangle inequality of the principal moments).
+fn is_physical_inertia(i: &[[f64; 3]; 3]) -> bool {
+    let scale = i[0][0].abs() + i[1][1].abs() + i[2][2].abs();
+    let asymmetric = [(0, 1), (0, 2), (1, 2)]
+        .iter()
+        .any(|&(r, k)| (i[r][k] - i[k][r]).abs() > 1e-9 * scale);
+    if asymmetric {
+        return false;
+    }
+    let half_trace = 0.5 * (i[0][0] + i[1][1] + i[2][2]);
+    let mut second = [[0.0; 3]; 3];
+    for r in 0..3 {
+        for k in 0..3 {
+            second[r][k] = if r == k { half_trace } else { 0.0 } - i[r][k];
+        }
+    }
+    is_psd3(i, scale) && is_psd3(&second, scale)
+}
+
+/// Positive semi-definiteness of a symmetric 3×3 matrix by all its principal minors,
+/// each allowed to fall short of zero by a rounding tolerance relative to `scale`.
+fn is_psd3(m: &[[f64; 3]; 3], scale: f64) -> bool {
+    let eps = 1e-9;
+    let minor2 = |a: usize, b: usize| m[a][a] * m[b][b] - m[a][b] * m[b][a];
+    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+    (0..3).all(|k| m[k][k] >= -eps * scale)
+        && [(0, 1), (0, 2), (1, 2)]
+            .iter()
+            .all(|&(a, b)| minor2(a, b) >= -eps * scale * scale)
+        && det >= -eps * scale * scale * scale
+}
