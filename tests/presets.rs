@@ -132,3 +132,60 @@ fn a_syntax_error_names_the_file() {
     let missing = Source::file(&dir.join("absent.toml")).expect_err("absent");
     assert!(missing.to_string().contains("absent.toml"), "{missing}");
 }
+
+#[test]
+fn an_endless_or_oversized_preset_file_is_refused_without_reading_it_whole() {
+    let err = Source::file(std::path::Path::new("/dev/zero")).expect_err("endless");
+    assert!(matches!(err, ConfigError::TooLarge { .. }), "{err}");
+    assert_mentions(
+        &err.to_string(),
+        &["/dev/zero", "larger than 1048576 bytes"],
+    );
+    let dir = std::env::temp_dir().join(format!("tdc-presets-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let big = dir.join("big.toml");
+    std::fs::write(&big, "# padding\n".repeat(200_000)).expect("write");
+    let err = Source::file(&big).expect_err("2 MB");
+    assert!(matches!(err, ConfigError::TooLarge { .. }), "{err}");
+    let binary = dir.join("binary.toml");
+    std::fs::write(&binary, [b'n', b'=', 0xff, 0xfe]).expect("write");
+    let err = Source::file(&binary).expect_err("not UTF-8");
+    assert_mentions(&err.to_string(), &["binary.toml", "not UTF-8"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_command_lines_are_refused_by_name() {
+    use tdc_tests::bins;
+    let run = |args: &[&str]| {
+        let out = bins::controller().args(args).output().expect("controller");
+        assert!(!out.status.success(), "{args:?} was accepted");
+        bins::plain(&String::from_utf8_lossy(&out.stderr))
+    };
+    assert_mentions(
+        &run(&["--startup-timeout-s", "1e20"]),
+        &["--startup-timeout-s 100000000000000000000", "(0, 3600]"],
+    );
+    assert_mentions(
+        &run(&["--startup-timeout-s", "-1"]),
+        &["--startup-timeout-s -1"],
+    );
+    assert_mentions(
+        &run(&[
+            "--config",
+            "config/presets/jtm10.toml",
+            "--preset",
+            "pendulum",
+        ]),
+        &["--config", "cannot be used with", "--preset"],
+    );
+    let out = bins::plant_sim()
+        .args(["--watchdog-ms", "-5"])
+        .output()
+        .expect("plant-sim");
+    assert!(!out.status.success());
+    assert_mentions(
+        &String::from_utf8_lossy(&out.stderr),
+        &["--watchdog-ms -5", "0 to 60000"],
+    );
+}

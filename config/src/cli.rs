@@ -9,7 +9,7 @@ use crate::{ConfigError, EMBEDDED, Preset};
 #[derive(Debug, Clone, clap::Args)]
 pub struct PresetArgs {
     /// Preset file (TOML). Without it, the embedded preset named by --preset.
-    #[arg(long, value_name = "PATH")]
+    #[arg(long, value_name = "PATH", conflicts_with = "preset")]
     pub config: Option<PathBuf>,
     /// Embedded preset to use when --config is not given.
     #[arg(long, default_value = "pendulum", value_parser = embedded_names())]

@@ -37,6 +37,8 @@ pub enum ConfigError {
         file: String,
         source: std::io::Error,
     },
+    #[error("{file}: larger than {limit} bytes: a preset is a few KiB of TOML")]
+    TooLarge { file: String, limit: u64 },
     #[error("{file}: not valid TOML: {message}")]
     Syntax { file: String, message: String },
     #[error("{file}: key `{key}`: {message}")]
@@ -372,11 +374,31 @@ pub struct Source {
 }
 
 impl Source {
+    /// Largest preset file read, bytes: the shipped presets are a few KiB; a larger
+    /// file (or a device such as `/dev/zero`) is refused before it is read whole.
+    pub const MAX_BYTES: u64 = 1 << 20;
+
     pub fn file(path: &Path) -> Result<Self, ConfigError> {
+        use std::io::Read as _;
         let label = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        let io = |source| ConfigError::Io {
             file: label.clone(),
             source,
+        };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let mut bytes = Vec::new();
+        file.take(Self::MAX_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(io)?;
+        if bytes.len() as u64 > Self::MAX_BYTES {
+            return Err(ConfigError::TooLarge {
+                file: label,
+                limit: Self::MAX_BYTES,
+            });
+        }
+        let text = String::from_utf8(bytes).map_err(|e| ConfigError::Syntax {
+            file: label.clone(),
+            message: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
         })?;
         Ok(Self { label, text })
     }

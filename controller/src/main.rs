@@ -56,7 +56,12 @@ struct Cli {
     #[arg(long, value_name = "PATH")]
     plant_sim: Option<PathBuf>,
     /// How long to wait for the drive to come up and answer the handshake (iceoryx2).
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 10.0,
+        allow_negative_numbers = true
+    )]
     startup_timeout_s: f64,
 }
 
@@ -103,9 +108,12 @@ struct LoopResult {
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     let preset = load(cli)?;
     let backend_name = backend_name(preset.runtime.backend);
-    if !(cli.startup_timeout_s.is_finite() && cli.startup_timeout_s > 0.0) {
+    if !(cli.startup_timeout_s.is_finite()
+        && cli.startup_timeout_s > 0.0
+        && cli.startup_timeout_s <= 3600.0)
+    {
         return Err(AppError::Startup(format!(
-            "--startup-timeout-s {}: must be a positive number of seconds",
+            "--startup-timeout-s {}: must be a finite number of seconds in (0, 3600]",
             cli.startup_timeout_s
         )));
     }

@@ -365,13 +365,13 @@ where
         receive_on(&self.session_in)
     }
 
-    /// A session message first (a new session supersedes any command), then a
-    /// per-cycle one.
+    /// A per-cycle message first (the one polled for every period), then a session
+    /// one (a handshake that comes with a command pending is answered after it).
     pub fn try_receive_any(&self) -> Result<Option<Incoming<In, SIn>>, HalError> {
-        if let Some(s) = self.try_receive_session()? {
-            return Ok(Some(Incoming::Session(s)));
+        if let Some(c) = self.try_receive()? {
+            return Ok(Some(Incoming::Cycle(c)));
         }
-        Ok(self.try_receive()?.map(Incoming::Cycle))
+        Ok(self.try_receive_session()?.map(Incoming::Session))
     }
 
     /// Blocks on the listener until a notification or `deadline`.
