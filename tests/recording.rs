@@ -173,3 +173,138 @@ fn an_mcap_recording_reads_back_with_the_same_numbers_as_the_csv() {
         errors.len()
     );
 }
+
+mod failures {
+    //! A recording that cannot be written ends the run at once and says so; the summary
+    //! still says how the run ended; the two outputs may not be one file.
+
+    use tdc_tests::bins;
+
+    fn dir() -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("tdc-rec-fail-{}", std::process::id()));
+        std::fs::create_dir_all(&d).expect("tmp");
+        d
+    }
+
+    #[test]
+    fn a_full_disk_ends_the_run_at_once_with_the_summary_written() {
+        for mode in ["lockstep", "realtime"] {
+            let summary = dir().join(format!("full-{mode}.json"));
+            // 600 s of cycles into /dev/full: every write fails (ENOSPC).
+            let out = bins::controller()
+                .args([
+                    "--mode",
+                    mode,
+                    "--duration-s",
+                    "600",
+                    "--record",
+                    "/dev/full",
+                ])
+                .args(["--set", "runtime.allow_degraded=true"])
+                .arg("--summary-json")
+                .arg(&summary)
+                .output()
+                .expect("controller");
+            let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+            assert_eq!(out.status.code(), Some(1), "{mode}: an error\n{err}");
+            assert!(
+                err.contains("error: /dev/full: recording failed:"),
+                "{mode}\n{err}"
+            );
+            let json: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
+                    .expect("json");
+            assert_eq!(json["ending"], "error", "{json}");
+            assert!(
+                json["recording"]["error"]
+                    .as_str()
+                    .is_some_and(|e| e.contains("No space left")),
+                "{json}"
+            );
+            // Stopped within the first second of a 600 s run, not at its end.
+            let cycles = json["cycles"].as_u64().expect("cycles");
+            assert!(
+                cycles < 1000,
+                "{mode}: {cycles} cycles ran after the failure"
+            );
+        }
+    }
+
+    #[test]
+    fn the_recording_and_the_summary_may_not_be_one_file() {
+        let path = dir().join("same.csv");
+        let other = dir().join(".").join("same.csv");
+        let out = bins::controller()
+            .arg("--record")
+            .arg(&path)
+            .arg("--summary-json")
+            .arg(&other)
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert!(!out.status.success());
+        assert!(err.contains("are the same file"), "{err}");
+        assert!(out.stdout.is_empty(), "nothing ran");
+    }
+
+    #[test]
+    fn an_unwritable_summary_is_refused_before_the_run() {
+        let out = bins::controller()
+            .args(["--summary-json", "/nonexistent-dir/summary.json"])
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert_eq!(out.status.code(), Some(1));
+        assert!(
+            err.contains("--summary-json /nonexistent-dir/summary.json: cannot create"),
+            "{err}"
+        );
+        assert!(out.stdout.is_empty(), "nothing ran");
+    }
+
+    #[test]
+    fn a_killed_run_keeps_all_but_the_last_tenth_of_a_second_of_its_csv() {
+        let path = dir().join("killed.csv");
+        let mut run = bins::Running::spawn(
+            bins::controller()
+                .args(["--mode", "realtime", "--duration-s", "60"])
+                .args([
+                    "--set",
+                    "runtime.allow_degraded=true",
+                    "--set",
+                    "runtime.watchdog_ms=0",
+                ])
+                .arg("--record")
+                .arg(&path),
+        );
+        run.wait_for_line("session agreed", std::time::Duration::from_secs(30));
+        let agreed = std::time::Instant::now();
+        std::thread::sleep(std::time::Duration::from_millis(2500));
+        let elapsed_ms = agreed.elapsed().as_millis() as u64;
+        run.signal(bins::SIGKILL);
+        let (status, _, _) = run.finish();
+        assert!(!status.success());
+        let text = std::fs::read_to_string(&path).expect("recording");
+        let rows: Vec<&str> = text.lines().skip(1).collect();
+        let last = rows.last().expect("rows were written");
+        // Every row is whole and in order: 1, 2, 3… up to the last one written.
+        let seqs: Vec<u64> = rows
+            .iter()
+            .filter_map(|r| r.split(',').next()?.parse().ok())
+            .collect();
+        assert_eq!(seqs.len(), rows.len(), "a partial row: {last}");
+        assert!(seqs.iter().enumerate().all(|(i, &s)| s == i as u64 + 1));
+        // The `cycle` column is the period index on the wall clock (it jumps over
+        // skipped periods): the last one kept is within the flush period (100 ms) of the
+        // kill, plus the loop's start-up after the handshake line (real-time set-up).
+        let last_cycle: u64 = last
+            .split(',')
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .expect("cycle");
+        assert!(
+            last_cycle + 100 + 250 >= elapsed_ms,
+            "last kept cycle {last_cycle}, killed {elapsed_ms} ms after the handshake"
+        );
+    }
+}

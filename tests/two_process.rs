@@ -254,7 +254,7 @@ fn a_second_controller_is_refused_while_the_first_runs_and_ctrl_c_stops_cleanly(
     first.wait_for_line("lifecycle: activate", PATIENCE);
     first.signal(SIGINT);
     let (status, stdout, stderr) = first.finish();
-    assert!(status.success(), "{status}\n{stderr}");
+    assert_eq!(status.code(), Some(130), "interrupted\n{stderr}");
     assert!(stdout.contains("iceoryx2 backend"), "{stdout}");
     assert!(stderr.contains("interrupted: drive disabled"), "{stderr}");
     assert!(!stderr.contains("disabling command failed"), "{stderr}");
@@ -476,9 +476,21 @@ fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_an
         if backend == "iceoryx2" {
             cmd.arg("--spawn-plant");
         }
+        let summary = tmp(&format!("inject-{backend}.json"));
+        cmd.arg("--summary-json").arg(&summary);
         let out = cmd.output().expect("controller");
         let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
-        assert!(!out.status.success(), "{backend}: must fail\n{err}");
+        assert_eq!(out.status.code(), Some(2), "{backend}: a fault\n{err}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
+                .expect("json");
+        assert_eq!(json["ending"], "fault", "{json}");
+        assert!(
+            json["reason"]
+                .as_str()
+                .is_some_and(|r| r.contains("axis 1: encoder: injected read failure")),
+            "{json}"
+        );
         // The read latched at t = 2.000 s answers the command of cycle 1999.
         assert!(
             err.contains(

@@ -16,8 +16,8 @@ use clap::Parser;
 use config::runtime::{BackendKind, Mode, Overrun};
 use config::{ConfigError, Preset};
 use controller::cycle::{Controller, StartError, TrackingStats};
-use controller::recorder::{Layout, Overflow, RecordSink, Recorder};
-use controller::report::{RecordingSummary, Summary};
+use controller::recorder::{Layout, Overflow, RecordFile, RecordSink, Recorder};
+use controller::report::{EndingKind, RecordingSummary, Summary};
 use controller::rt::{self, RtSettings};
 use controller::runtime::{self, Ending, OverrunPolicy, Pacing};
 use controller::timing::TimingStats;
@@ -79,6 +79,20 @@ enum AppError {
     Session(#[from] StartError),
     #[error("cycle {cycle}: overrun by {late_ns} ns with runtime.overrun = \"stop\"")]
     Overrun { cycle: u64, late_ns: u64 },
+    #[error("{0}")]
+    Recording(String),
+}
+
+impl AppError {
+    /// The ending this error is, for the exit code.
+    fn ending(&self) -> EndingKind {
+        match self {
+            Self::Run(controller::RunError::DriveFault { .. }) | Self::Overrun { .. } => {
+                EndingKind::Fault
+            }
+            _ => EndingKind::Error,
+        }
+    }
 }
 
 fn load(cli: &Cli) -> Result<Preset, ConfigError> {
@@ -105,7 +119,7 @@ struct LoopResult {
     stop_error: Option<hal::HalError>,
 }
 
-fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
+fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
     let preset = load(cli)?;
     let backend_name = backend_name(preset.runtime.backend);
     if !(cli.startup_timeout_s.is_finite()
@@ -148,8 +162,31 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
         Pacing::Lockstep
     };
 
+    // Both output files are created before anything runs: an unwritable path is a
+    // start-up error, and the two may not be one file.
+    let summary_file = match &cli.summary_json {
+        Some(path) => Some(std::fs::File::create(path).map_err(|e| {
+            AppError::Startup(format!(
+                "--summary-json {}: cannot create: {e}",
+                path.display()
+            ))
+        })?),
+        None => None,
+    };
     let (sink, recorder) = match &cli.record {
         Some(path) => {
+            let file = RecordFile::create(path).map_err(|e| {
+                AppError::Startup(format!("--record {}: cannot create: {e}", path.display()))
+            })?;
+            if let (Some(summary), Some(summary_path)) = (&summary_file, &cli.summary_json)
+                && file.is_same_file(summary)
+            {
+                return Err(AppError::Startup(format!(
+                    "--record {} and --summary-json {} are the same file: give each its own",
+                    path.display(),
+                    summary_path.display()
+                )));
+            }
             let layout = Layout {
                 axis_names: (0..preset.axes())
                     .map(|i| preset.drive.axis[i].name().to_owned())
@@ -161,9 +198,12 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
             } else {
                 Overflow::Wait
             };
-            let (s, r) = Recorder::start(path, layout, preset.runtime.record_queue, overflow)
+            let (s, r) = Recorder::start_on(file, layout, preset.runtime.record_queue, overflow)
                 .map_err(|e| {
-                    AppError::Startup(format!("{}: cannot create recording: {e}", path.display()))
+                    AppError::Startup(format!(
+                        "{}: cannot start the recorder: {e}",
+                        path.display()
+                    ))
                 })?;
             (Some(s), Some(r))
         }
@@ -244,7 +284,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
         .map_err(|_| AppError::Startup("control thread panicked".into()))?;
     // The drive is disabled and the loop's end of the services released: stop the child.
     drop(plant);
-    let (summary, ending) = match result {
+    let (summary, ending, recording_error) = match result {
         Ok(LoopResult {
             stats,
             sink,
@@ -267,13 +307,20 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
                 summary.timing =
                     Some(serde_json::to_value(t).map_err(|e| AppError::Startup(e.to_string()))?);
             }
+            let mut recording_error = None;
             if let (Some(sink), Some(recorder)) = (sink, recorder) {
                 let lost = sink.lost();
+                let pushed = sink.pushed();
                 drop(sink);
                 let path = recorder.path().display().to_string();
-                let report = recorder
-                    .finish()
-                    .map_err(|e| AppError::Startup(format!("{path}: recording failed: {e}")))?;
+                let (rows, error) = match recorder.finish() {
+                    Ok(report) => (report.rows, None),
+                    Err(e) => {
+                        let text = format!("{path}: recording failed: {e}");
+                        recording_error = Some(text.clone());
+                        (0, Some(text))
+                    }
+                };
                 if lost > 0 {
                     tracing::warn!(
                         lost,
@@ -282,11 +329,37 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
                 }
                 summary.recording = Some(RecordingSummary {
                     path,
-                    rows: report.rows,
+                    rows: if error.is_some() { pushed } else { rows },
                     lost,
+                    error,
                 });
             }
-            (summary, ending)
+            let (kind, reason) = match (&ending, &recording_error) {
+                (Ending::Completed, None) => (EndingKind::Completed, None),
+                (Ending::Interrupted, None) => (EndingKind::Interrupted, None),
+                (Ending::Overrun { cycle, late_ns }, _) => (
+                    EndingKind::Fault,
+                    Some(
+                        AppError::Overrun {
+                            cycle: *cycle,
+                            late_ns: *late_ns,
+                        }
+                        .to_string(),
+                    ),
+                ),
+                (Ending::Failed(e @ controller::RunError::DriveFault { .. }), _) => {
+                    (EndingKind::Fault, Some(e.to_string()))
+                }
+                (Ending::Failed(e), _) => (EndingKind::Error, Some(e.to_string())),
+                (_, Some(r)) => (EndingKind::Error, Some(r.clone())),
+                (Ending::RecordingFailed { cycle }, None) => (
+                    EndingKind::Error,
+                    Some(format!("cycle {cycle}: the recording failed")),
+                ),
+            };
+            summary.ending = kind;
+            summary.reason = reason;
+            (summary, ending, recording_error)
         }
         Err(e) => return Err(e),
     };
@@ -294,21 +367,30 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<Summary, AppError> {
     {
         print!("{}", summary.table(&preset));
     }
-    if let Some(path) = &cli.summary_json {
+    if let (Some(mut file), Some(path)) = (summary_file, &cli.summary_json) {
+        use std::io::Write as _;
         let text =
             serde_json::to_string_pretty(&summary).map_err(|e| AppError::Startup(e.to_string()))?;
-        std::fs::write(path, text + "\n").map_err(|e| {
-            AppError::Startup(format!("{}: cannot write summary: {e}", path.display()))
-        })?;
+        file.write_all((text + "\n").as_bytes())
+            .and_then(|()| file.sync_all())
+            .map_err(|e| {
+                AppError::Startup(format!("{}: cannot write summary: {e}", path.display()))
+            })?;
+    }
+    if let Some(e) = recording_error {
+        return Err(AppError::Recording(e));
     }
     match ending {
-        Ending::Completed => Ok(summary),
+        Ending::Completed => Ok(EndingKind::Completed),
         Ending::Interrupted => {
             tracing::info!("interrupted: drive disabled, run stopped early");
-            Ok(summary)
+            Ok(EndingKind::Interrupted)
         }
         Ending::Overrun { cycle, late_ns } => Err(AppError::Overrun { cycle, late_ns }),
         Ending::Failed(e) => Err(e.into()),
+        Ending::RecordingFailed { cycle } => Err(AppError::Recording(format!(
+            "cycle {cycle}: the recording failed"
+        ))),
     }
 }
 
@@ -328,10 +410,10 @@ fn main() -> ExitCode {
         return ExitCode::FAILURE;
     }
     match run(&cli, stop) {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(kind) => ExitCode::from(kind.exit_code()),
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::FAILURE
+            ExitCode::from(e.ending().exit_code())
         }
     }
 }

@@ -6,14 +6,28 @@
 //! When the queue is full the [`Overflow`] policy decides: a lockstep run waits for the
 //! writer (nothing is real time, nothing may be lost); a real-time run drops the record
 //! and counts it, and the count is reported at the end. A loss is never hidden.
+//!
+//! A recording survives a crash of the process: the writer hands what it has to the
+//! kernel at least every [`FLUSH_EVERY`] (a killed run loses at most that much), for
+//! MCAP by closing the open chunk (so chunks hold at most 0.1 s; a killed run's file
+//! lacks only its index, which readers stream past and `mcap recover` rebuilds). A writer that fails (disk full, an I/O error) marks
+//! the recording failed at once: the loop sees it on its next push
+//! ([`RecordSink::writer_failed`]) and stops the run, and a waiting push gives up
+//! instead of waiting for ever.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// Longest time rows stay in the writer's buffer before they are handed to the kernel.
+pub const FLUSH_EVERY: Duration = Duration::from_millis(100);
+
+/// MCAP chunk size, bytes: about 0.1 s of 1 kHz records per chunk.
+const MCAP_CHUNK_BYTES: u64 = 48 * 1024;
 
 use crate::cycle::CycleRecord;
 
@@ -33,11 +47,12 @@ pub struct RecordSink {
     overflow: Overflow,
     lost: u64,
     pushed: u64,
+    failed: Arc<AtomicBool>,
 }
 
 impl RecordSink {
     /// Hands one record to the writer. Never allocates; under `Wait` it spins and
-    /// yields while the queue is full.
+    /// yields while the queue is full, and gives up if the writer has failed.
     pub fn push(&mut self, record: &CycleRecord) {
         let mut rec = *record;
         loop {
@@ -51,6 +66,7 @@ impl RecordSink {
                         self.lost += 1;
                         return;
                     }
+                    Overflow::Wait if self.writer_failed() => return,
                     Overflow::Wait => {
                         rec = back;
                         std::thread::yield_now();
@@ -58,6 +74,11 @@ impl RecordSink {
                 },
             }
         }
+    }
+
+    /// Whether the writer has failed (one atomic load: the loop asks every cycle).
+    pub fn writer_failed(&self) -> bool {
+        self.failed.load(Ordering::Relaxed)
     }
 
     /// Records dropped because the queue was full.
@@ -92,6 +113,32 @@ pub struct Recorder {
     written: Arc<AtomicU64>,
 }
 
+/// The file a recording goes to, created before anything runs.
+#[derive(Debug)]
+pub struct RecordFile {
+    file: File,
+    path: PathBuf,
+}
+
+impl RecordFile {
+    /// Creates (truncates) `path`: a start-up error if it cannot be written.
+    pub fn create(path: &Path) -> std::io::Result<Self> {
+        Ok(Self {
+            file: File::create(path)?,
+            path: path.to_owned(),
+        })
+    }
+
+    /// Whether `other` is the same file (device and inode), however it was named.
+    pub fn is_same_file(&self, other: &File) -> bool {
+        use std::os::unix::fs::MetadataExt as _;
+        match (self.file.metadata(), other.metadata()) {
+            (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+            _ => false,
+        }
+    }
+}
+
 impl Recorder {
     /// Creates the file (errors here are start-up errors) and starts the writer thread.
     pub fn start(
@@ -100,21 +147,38 @@ impl Recorder {
         capacity: usize,
         overflow: Overflow,
     ) -> std::io::Result<(RecordSink, Self)> {
+        Self::start_on(RecordFile::create(path)?, layout, capacity, overflow)
+    }
+
+    /// Starts the writer thread on a file already created.
+    pub fn start_on(
+        file: RecordFile,
+        layout: Layout,
+        capacity: usize,
+        overflow: Overflow,
+    ) -> std::io::Result<(RecordSink, Self)> {
+        let RecordFile { file, path } = file;
+        let path = path.as_path();
         let format = Format::of(path);
-        let file = File::create(path)?;
         let (producer, consumer) = rtrb::RingBuffer::new(capacity);
         let written = Arc::new(AtomicU64::new(0));
         let counter = Arc::clone(&written);
+        let failed = Arc::new(AtomicBool::new(false));
+        let failed_flag = Arc::clone(&failed);
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
-                write_rows(
+                let result = write_rows(
                     consumer,
                     BufWriter::with_capacity(1 << 20, file),
                     format,
                     &layout,
                     &counter,
-                )
+                );
+                if result.is_err() {
+                    failed_flag.store(true, Ordering::Relaxed);
+                }
+                result
             })?;
         Ok((
             RecordSink {
@@ -122,6 +186,7 @@ impl Recorder {
                 overflow,
                 lost: 0,
                 pushed: 0,
+                failed,
             },
             Self {
                 handle,
@@ -169,6 +234,8 @@ impl Format {
 /// One output format, on the writer thread.
 trait RowWriter {
     fn row(&mut self, r: &CycleRecord) -> std::io::Result<()>;
+    /// Hands what is buffered to the kernel.
+    fn flush(&mut self) -> std::io::Result<()>;
     fn finish(self: Box<Self>) -> std::io::Result<()>;
 }
 
@@ -221,6 +288,10 @@ impl RowWriter for Csv {
         writeln!(out)
     }
 
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
     fn finish(self: Box<Self>) -> std::io::Result<()> {
         let mut out = self.out;
         out.flush()?;
@@ -246,6 +317,7 @@ impl Mcap {
     fn new(out: BufWriter<File>, layout: &Layout) -> std::io::Result<Self> {
         let mut writer = mcap::WriteOptions::new()
             .compression(None)
+            .chunk_size(Some(MCAP_CHUNK_BYTES))
             .profile("")
             .create(out)
             .map_err(mcap_err)?;
@@ -316,6 +388,11 @@ impl RowWriter for Mcap {
             .map_err(mcap_err)
     }
 
+    fn flush(&mut self) -> std::io::Result<()> {
+        // Closes the open chunk and writes it: a reader can stream up to here.
+        self.writer.flush().map_err(mcap_err)
+    }
+
     fn finish(self: Box<Self>) -> std::io::Result<()> {
         let mut writer = self.writer;
         writer.finish().map_err(mcap_err)?;
@@ -337,16 +414,28 @@ fn write_rows(
         Format::Mcap => Box::new(Mcap::new(out, layout)?),
     };
     let mut rows = 0u64;
+    writer.flush()?;
+    let mut flushed = Instant::now();
     loop {
         match consumer.pop() {
             Ok(r) => {
                 writer.row(&r)?;
                 rows += 1;
                 written.store(rows, Ordering::Relaxed);
+                if rows % 64 == 0 && flushed.elapsed() >= FLUSH_EVERY {
+                    writer.flush()?;
+                    flushed = Instant::now();
+                }
             }
             // The producer is gone and everything it pushed has been written.
             Err(_) if consumer.is_abandoned() && consumer.is_empty() => break,
-            Err(_) => std::thread::sleep(Duration::from_micros(500)),
+            Err(_) => {
+                if flushed.elapsed() >= FLUSH_EVERY {
+                    writer.flush()?;
+                    flushed = Instant::now();
+                }
+                std::thread::sleep(Duration::from_micros(500));
+            }
         }
     }
     writer.finish()?;

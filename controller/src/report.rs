@@ -17,8 +17,39 @@ pub struct JointSummary {
     pub max_error_after_zero_velocity_s: f64,
 }
 
+/// How a run ended, as the summary and the exit code say it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EndingKind {
+    /// Every cycle ran. Exit code 0.
+    Completed,
+    /// Ctrl-C or SIGTERM: the drive disabled, the run stopped early. Exit code 130.
+    Interrupted,
+    /// The drive reported a fault, or an overrun stopped the run. Exit code 2.
+    Fault,
+    /// Anything else that ended the run: the transport, the recording. Exit code 1
+    /// (as every start-up error).
+    Error,
+}
+
+impl EndingKind {
+    pub const fn exit_code(self) -> u8 {
+        match self {
+            Self::Completed => 0,
+            Self::Interrupted => 130,
+            Self::Fault => 2,
+            Self::Error => 1,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
+    /// How the run ended.
+    pub ending: EndingKind,
+    /// Why, when it did not complete.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
     pub plant: String,
     pub law: String,
     pub backend: String,
@@ -36,7 +67,11 @@ pub struct Summary {
 pub struct RecordingSummary {
     pub path: String,
     pub rows: u64,
+    /// Records dropped because the queue to the writer was full (real time).
     pub lost: u64,
+    /// The writer's failure (disk full, an I/O error), distinct from `lost`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
 }
 
 impl Summary {
@@ -55,6 +90,8 @@ impl Summary {
             })
             .collect();
         Self {
+            ending: EndingKind::Completed,
+            reason: None,
             plant: preset.name().to_owned(),
             law: preset.controller.law.name().to_owned(),
             backend: backend.to_owned(),

@@ -52,6 +52,9 @@ pub enum Ending {
     Overrun { cycle: u64, late_ns: u64 },
     /// The drive or the transport failed.
     Failed(RunError),
+    /// The recording's writer failed (disk full, an I/O error): stopped with the drive
+    /// disabled, so that nothing runs unrecorded that was meant to be recorded.
+    RecordingFailed { cycle: u64 },
 }
 
 pub use hal::clock::{MonotonicClock, monotonic_ns, sleep_until_ns};
@@ -75,6 +78,9 @@ pub fn run<B: DriveBackend>(
                     Ok(rec) => {
                         if let Some(s) = sink.as_deref_mut() {
                             s.push(&rec);
+                            if s.writer_failed() {
+                                return Ending::RecordingFailed { cycle: rec.cycle };
+                            }
                         }
                     }
                     Err(e) => {
@@ -119,6 +125,9 @@ pub fn run<B: DriveBackend>(
                 }
                 if let Some(s) = sink.as_deref_mut() {
                     s.push(&rec);
+                    if s.writer_failed() {
+                        return Ending::RecordingFailed { cycle };
+                    }
                 }
                 deadline += period_ns;
                 let done = monotonic_ns();
