@@ -422,7 +422,7 @@ fn write_rows(
                 writer.row(&r)?;
                 rows += 1;
                 written.store(rows, Ordering::Relaxed);
-                if rows % 64 == 0 && flushed.elapsed() >= FLUSH_EVERY {
+                if rows.is_multiple_of(64) && flushed.elapsed() >= FLUSH_EVERY {
                     writer.flush()?;
                     flushed = Instant::now();
                 }
