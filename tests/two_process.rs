@@ -601,3 +601,66 @@ fn plant_sim_serves_a_mock_drive_to_the_end_of_a_run() {
     );
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
 }
+
+#[test]
+fn a_silent_drive_ends_a_realtime_run_within_the_feedback_deadline() {
+    let prefix = unique_prefix("silent-rt");
+    let record = tmp("silent-rt.csv");
+    let summary = tmp("silent-rt.json");
+    let mut plant = Running::spawn(bins::plant_sim().args([
+        "--service-prefix",
+        &prefix,
+        "--mode",
+        "realtime",
+        "--set",
+        "runtime.allow_degraded=true",
+    ]));
+    plant.wait_for_line("serving", PATIENCE);
+    let mut ctl = Running::spawn(
+        bins::controller()
+            .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
+            .args(["--mode", "realtime", "--duration-s", "30"])
+            .args(["--set", "runtime.allow_degraded=true"])
+            .arg("--record")
+            .arg(&record)
+            .arg("--summary-json")
+            .arg(&summary),
+    );
+    ctl.wait_for_line("session agreed", PATIENCE);
+    plant.wait_for_line("lifecycle: activate", PATIENCE);
+    std::thread::sleep(Duration::from_millis(300));
+    // The drive stops answering (it is there, but frozen).
+    plant.signal(bins::SIGSTOP);
+    let (status, _, err) = ctl.finish();
+    plant.signal(bins::SIGCONT);
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("drive exchange failed: timeout: the drive did not answer in time"),
+        "{err}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
+    assert_eq!(json["ending"], "error", "{json}");
+    // The failed cycle is recorded with how long it waited: the 5 ms deadline, not the
+    // 1 s lockstep timeout (the bound is loose: this VM pauses now and then).
+    let text = std::fs::read_to_string(&record).expect("recording");
+    let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
+    let col = header
+        .iter()
+        .position(|h| *h == "exchange_ns")
+        .expect("exchange_ns column");
+    let last = text.lines().last().expect("rows");
+    let waited: u64 = last
+        .split(',')
+        .nth(col)
+        .and_then(|v| v.parse().ok())
+        .expect("ns");
+    assert!(
+        (5_000_000..200_000_000).contains(&waited),
+        "the failed cycle waited {waited} ns"
+    );
+    plant.signal(SIGINT);
+    let (status, _, stderr) = plant.finish();
+    assert!(status.success(), "{stderr}");
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}

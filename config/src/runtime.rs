@@ -17,9 +17,13 @@ pub struct RawRuntime {
     /// Prefix of the shared-memory service names (iceoryx2 backend).
     #[serde(default = "default_prefix")]
     pub service_prefix: String,
-    /// How long to wait for a drive's answer before the cycle fails, ms.
+    /// How long to wait for a drive's answer before the cycle fails, ms (lockstep).
     #[serde(default = "default_timeout")]
     pub exchange_timeout_ms: f64,
+    /// Real time: how long the controller waits for each feedback, ms. A drive that is
+    /// gone, stopped or silent is detected within this, not after exchange_timeout_ms.
+    #[serde(default = "default_feedback_deadline")]
+    pub feedback_deadline_ms: f64,
     /// Drive watchdog in realtime mode, ms: with no fresh command for this long the
     /// drive (simulated in-process, or plant-sim) goes to its safe output and reports
     /// the watchdog fault. 0 turns it off. Lockstep has none (time passes only with
@@ -85,6 +89,8 @@ pub struct RuntimeParams {
     pub mode: Mode,
     pub service_prefix: [u8; 64],
     pub exchange_timeout_s: f64,
+    /// Real-time wait for each feedback, s.
+    pub feedback_deadline_s: f64,
     /// Realtime drive watchdog, s (None: off).
     pub watchdog_s: Option<f64>,
     pub priority: i32,
@@ -174,6 +180,16 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
             "must be in (0, 60000]",
         ));
     }
+    if !(r.feedback_deadline_ms.is_finite()
+        && r.feedback_deadline_ms > 0.0
+        && r.feedback_deadline_ms <= 1000.0)
+    {
+        return Err(fail(
+            "feedback_deadline_ms",
+            r.feedback_deadline_ms.to_string(),
+            "must be in (0, 1000] ms",
+        ));
+    }
     if !(r.watchdog_ms.is_finite() && (0.0..=60_000.0).contains(&r.watchdog_ms)) {
         return Err(fail(
             "watchdog_ms",
@@ -242,6 +258,7 @@ pub(crate) fn validate(r: &RawRuntime, file: &str) -> Result<RuntimeParams, Conf
         mode,
         service_prefix: fixed_name(p),
         exchange_timeout_s: r.exchange_timeout_ms / 1000.0,
+        feedback_deadline_s: r.feedback_deadline_ms / 1000.0,
         watchdog_s: (r.watchdog_ms > 0.0).then_some(r.watchdog_ms / 1000.0),
         priority: r.priority,
         cpu: r.cpu,
@@ -266,6 +283,9 @@ fn default_prefix() -> String {
 }
 fn default_timeout() -> f64 {
     1000.0
+}
+fn default_feedback_deadline() -> f64 {
+    5.0
 }
 fn default_watchdog() -> f64 {
     50.0

@@ -361,6 +361,8 @@ impl<B: DriveBackend> Controller<B> {
         let fb = match self.backend.exchange(&cmd) {
             Ok(fb) => fb,
             Err(error) => {
+                let mut record = record;
+                record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
                 self.failed = Some(record);
                 return Err(RunError::Hal {
                     cycle: self.cycle,

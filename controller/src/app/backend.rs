@@ -46,7 +46,11 @@ pub(crate) fn open_backend(
             use hal::ipc::{ControllerEnd, IpcConfig};
             let end = ControllerEnd::open(
                 &IpcConfig::new(preset.runtime.service_prefix()),
-                Duration::from_secs_f64(preset.runtime.exchange_timeout_s),
+                // In real time a missing answer is a fault within a few periods.
+                Duration::from_secs_f64(match preset.runtime.mode {
+                    Mode::Realtime => preset.runtime.feedback_deadline_s,
+                    Mode::Lockstep => preset.runtime.exchange_timeout_s,
+                }),
                 startup_timeout,
             )
             .map_err(|e| AppError::Startup(e.to_string()))?;
