@@ -75,6 +75,7 @@ fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
                     pacing,
                     Some(&mut sink),
                     &stop,
+                    &AtomicBool::new(false),
                     &mut timing,
                 )
             })

@@ -69,6 +69,7 @@ fn run(
         pacing,
         Some(&mut sink),
         &stop,
+        &AtomicBool::new(false),
         &mut timing,
     );
     assert_eq!(ending, Ending::Completed);

@@ -664,3 +664,79 @@ fn a_silent_drive_ends_a_realtime_run_within_the_feedback_deadline() {
     assert!(status.success(), "{stderr}");
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
 }
+
+#[test]
+fn the_emergency_stop_reaches_both_ends_by_event_or_signal() {
+    // (how it is raised, what the controller says, the drive's lifecycle)
+    type Raise = fn(&Running, &Running, &str);
+    let cases: [(&str, Raise, &str, &[&str]); 3] = [
+        (
+            "controller --estop",
+            |_, _, prefix| {
+                run_ok(bins::controller().args(["--estop", "--service-prefix", prefix]));
+            },
+            "emergency stop",
+            &[
+                "configure",
+                "activate",
+                "safe stop (emergency stop)",
+                "shutdown",
+            ],
+        ),
+        (
+            "SIGUSR1 to plant-sim",
+            |_, plant, _| plant.signal(bins::SIGUSR1),
+            "drive fault: emergency stop",
+            &[
+                "configure",
+                "activate",
+                "safe stop (emergency stop)",
+                "shutdown",
+            ],
+        ),
+        (
+            "SIGUSR1 to the controller",
+            |ctl, _, _| ctl.signal(bins::SIGUSR1),
+            "emergency stop: the drive was disabled",
+            &["configure", "activate", "deactivate", "shutdown"],
+        ),
+    ];
+    for (k, (how, raise, said, hooks_seen)) in cases.into_iter().enumerate() {
+        let prefix = unique_prefix(&format!("estop-{k}"));
+        let summary = tmp(&format!("estop-{k}.json"));
+        let mut plant = Running::spawn(bins::plant_sim().args(["--service-prefix", &prefix]));
+        plant.wait_for_line("serving", PATIENCE);
+        let mut ctl = Running::spawn(
+            bins::controller()
+                .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
+                .args(["--duration-s", "3600"])
+                .arg("--summary-json")
+                .arg(&summary),
+        );
+        ctl.wait_for_line("session agreed", PATIENCE);
+        plant.wait_for_line("lifecycle: activate", PATIENCE);
+        raise(&ctl, &plant, &prefix);
+        let (status, _, err) = ctl.finish();
+        assert_eq!(status.code(), Some(2), "{how}: a fault\n{err}");
+        assert!(err.contains(said), "{how}: want {said:?}\n{err}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
+                .expect("json");
+        assert_eq!(json["ending"], "fault", "{how}: {json}");
+        assert!(
+            json["reason"]
+                .as_str()
+                .is_some_and(|r| r.contains("emergency stop")),
+            "{how}: {json}"
+        );
+        plant.signal(SIGINT);
+        let (status, _, stderr) = plant.finish();
+        assert!(status.success(), "{how}: {stderr}");
+        assert_eq!(hooks(&stderr), hooks_seen, "{how}\n{stderr}");
+        assert_eq!(
+            shm_files(&file_prefix(&prefix)),
+            Vec::<String>::new(),
+            "{how}"
+        );
+    }
+}

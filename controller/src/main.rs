@@ -55,6 +55,10 @@ struct Cli {
     /// The plant-sim executable for --spawn-plant (default: next to this executable).
     #[arg(long, value_name = "PATH")]
     plant_sim: Option<PathBuf>,
+    /// Raise the emergency stop on the service prefix (every controller and drive
+    /// there goes to its safe output at once, latched) and exit.
+    #[arg(long)]
+    estop: bool,
     /// How long to wait for the drive to come up and answer the handshake (iceoryx2).
     #[arg(
         long,
@@ -81,15 +85,17 @@ enum AppError {
     Overrun { cycle: u64, late_ns: u64 },
     #[error("{0}")]
     Recording(String),
+    #[error("cycle {cycle}: emergency stop: the drive was disabled")]
+    EmergencyStop { cycle: u64 },
 }
 
 impl AppError {
     /// The ending this error is, for the exit code.
     fn ending(&self) -> EndingKind {
         match self {
-            Self::Run(controller::RunError::DriveFault { .. }) | Self::Overrun { .. } => {
-                EndingKind::Fault
-            }
+            Self::Run(controller::RunError::DriveFault { .. })
+            | Self::Overrun { .. }
+            | Self::EmergencyStop { .. } => EndingKind::Fault,
             _ => EndingKind::Error,
         }
     }
@@ -121,6 +127,9 @@ struct LoopResult {
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
     let preset = load(cli)?;
+    if cli.estop {
+        return raise_estop(&preset);
+    }
     let backend_name = backend_name(preset.runtime.backend);
     if !(cli.startup_timeout_s.is_finite()
         && cli.startup_timeout_s > 0.0
@@ -221,6 +230,23 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
     );
     let mut sink = sink;
     let loop_stop = Arc::clone(&stop);
+    // The emergency stop: SIGUSR1, and over iceoryx2 the prefix's e-stop event.
+    let estop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&estop))
+        .map_err(|e| AppError::Startup(format!("cannot install the SIGUSR1 handler: {e}")))?;
+    #[cfg(feature = "iceoryx2")]
+    let _watcher = if preset.runtime.backend == BackendKind::Iceoryx2 {
+        Some(
+            hal::ipc::estop::EstopWatcher::start(
+                &hal::ipc::IpcConfig::new(preset.runtime.service_prefix()),
+                Arc::clone(&estop),
+            )
+            .map_err(|e| AppError::Startup(e.to_string()))?,
+        )
+    } else {
+        None
+    };
+    let loop_estop = Arc::clone(&estop);
     // The loop thread applies its real-time settings and hands the preflight back over a
     // channel; everything a person reads is logged here, never on the loop thread.
     let (preflight_tx, preflight_rx) = std::sync::mpsc::channel();
@@ -258,7 +284,15 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             }
             drop(preflight_tx);
             let mut timing = TimingStats::default();
-            let ending = runtime::run(&mut ctl, cycles, pacing, sink.as_mut(), &stop, &mut timing);
+            let ending = runtime::run(
+                &mut ctl,
+                cycles,
+                pacing,
+                sink.as_mut(),
+                &stop,
+                &loop_estop,
+                &mut timing,
+            );
             let stop_error = ctl.stop().err();
             Ok(LoopResult {
                 stats: *ctl.stats(),
@@ -351,6 +385,10 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                     (EndingKind::Fault, Some(e.to_string()))
                 }
                 (Ending::Failed(e), _) => (EndingKind::Error, Some(e.to_string())),
+                (Ending::EmergencyStop { cycle }, _) => (
+                    EndingKind::Fault,
+                    Some(AppError::EmergencyStop { cycle: *cycle }.to_string()),
+                ),
                 (_, Some(r)) => (EndingKind::Error, Some(r.clone())),
                 (Ending::RecordingFailed { cycle }, None) => (
                     EndingKind::Error,
@@ -391,6 +429,30 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
         Ending::RecordingFailed { cycle } => Err(AppError::Recording(format!(
             "cycle {cycle}: the recording failed"
         ))),
+        Ending::EmergencyStop { cycle } => Err(AppError::EmergencyStop { cycle }),
+    }
+}
+
+/// `--estop`: raises the prefix's emergency stop and exits.
+fn raise_estop(preset: &Preset) -> Result<EndingKind, AppError> {
+    #[cfg(feature = "iceoryx2")]
+    {
+        let prefix = preset.runtime.service_prefix();
+        let n = hal::ipc::estop::raise(&hal::ipc::IpcConfig::new(prefix))
+            .map_err(|e| AppError::Startup(e.to_string()))?;
+        tracing::warn!(
+            service_prefix = prefix,
+            watchers = n,
+            "emergency stop raised"
+        );
+        Ok(EndingKind::Completed)
+    }
+    #[cfg(not(feature = "iceoryx2"))]
+    {
+        let _ = preset;
+        Err(AppError::Startup(
+            "--estop: this build has no shared-memory transport".into(),
+        ))
     }
 }
 

@@ -48,6 +48,9 @@ pub enum Ending {
     Completed,
     /// The stop flag was raised (Ctrl-C, a supervisor).
     Interrupted,
+    /// The emergency stop was raised before cycle `cycle` was commanded: nothing more
+    /// is sent but the disabling command (the drive's safe output).
+    EmergencyStop { cycle: u64 },
     /// An overrun under [`OverrunPolicy::Stop`].
     Overrun { cycle: u64, late_ns: u64 },
     /// The drive or the transport failed.
@@ -66,11 +69,17 @@ pub fn run<B: DriveBackend>(
     pacing: Pacing,
     mut sink: Option<&mut RecordSink>,
     stop: &AtomicBool,
+    estop: &AtomicBool,
     timing: &mut TimingStats,
 ) -> Ending {
     match pacing {
         Pacing::Lockstep => {
             for _ in 0..cycles {
+                if estop.load(Ordering::Relaxed) {
+                    return Ending::EmergencyStop {
+                        cycle: ctl.cycles(),
+                    };
+                }
                 if stop.load(Ordering::Relaxed) {
                     return Ending::Interrupted;
                 }
@@ -102,6 +111,11 @@ pub fn run<B: DriveBackend>(
                     return Ending::Interrupted;
                 }
                 sleep_until_ns(deadline);
+                if estop.load(Ordering::Relaxed) {
+                    return Ending::EmergencyStop {
+                        cycle: ctl.cycles(),
+                    };
+                }
                 let woke = monotonic_ns();
                 let cycle = ctl.cycles();
                 let mut rec = match ctl.cycle(&clock) {

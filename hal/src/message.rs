@@ -94,6 +94,8 @@ bitflags::bitflags! {
         const DEVICE = 1 << 4;
         /// A command came outside an agreed session (no handshake, or a refused one).
         const NO_SESSION = 1 << 5;
+        /// The emergency stop was raised (the e-stop event, or a signal to the drive).
+        const EMERGENCY_STOP = 1 << 6;
     }
 }
 

@@ -376,6 +376,15 @@ impl<D: DriveDevice> DriveServer<D> {
         }
     }
 
+    /// The emergency stop: the device is safe-stopped now (if active) and every command
+    /// is answered with the safe output and [`Faults::EMERGENCY_STOP`] until the next
+    /// session.
+    pub fn emergency_stop(&mut self) {
+        if !self.faults.contains(Faults::EMERGENCY_STOP) {
+            self.fault(Faults::EMERGENCY_STOP, self.time_ns);
+        }
+    }
+
     /// The drive stops serving: deactivates an active device and shuts it down.
     pub fn shutdown(&mut self) {
         if self.state == State::Active {

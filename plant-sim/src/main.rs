@@ -199,13 +199,19 @@ fn serve<D: DriveDevice>(
             }
         })
         .map_err(|e| AppError::Arg(format!("cannot start the logger thread: {e}")))?;
+    // The emergency stop: the prefix's e-stop event, or SIGUSR1 to this process.
+    let estop = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&estop))
+        .map_err(|e| AppError::Arg(format!("cannot install the SIGUSR1 handler: {e}")))?;
+    let _watcher = hal::ipc::estop::EstopWatcher::start(ipc, Arc::clone(&estop))?;
     let mut lost = 0u64;
-    let result = end.serve(&mut server, settings, stop, &mut |e| {
+    let result = end.serve(&mut server, settings, stop, &estop, &mut |e| {
         if events.push(*e).is_err() {
             lost += 1;
         }
     });
     drop(end);
+    drop(_watcher);
     done.store(true, Ordering::Release);
     let _ = logger.join();
     let report = result.map_err(AppError::Serve)?;

@@ -289,6 +289,7 @@ fn drive_role<D: DriveDevice>(prefix: &str, device: D, config: DriveConfig) {
         &mut server,
         &ServeSettings::new(Pacing::Lockstep),
         &stop,
+        &AtomicBool::new(false),
         &mut |_| {},
     )
     .expect("serve");

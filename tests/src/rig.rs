@@ -114,8 +114,14 @@ impl DriveThread {
         let handle = std::thread::spawn(move || {
             let mut end = DeviceEnd::open(&config).unwrap_or_else(|e| panic!("{e}"));
             let _ = ready_tx.send(());
-            end.serve(&mut server, &ServeSettings::new(pacing), &flag, &mut |_| {})
-                .unwrap_or_else(|e| panic!("serve: {e}"))
+            end.serve(
+                &mut server,
+                &ServeSettings::new(pacing),
+                &flag,
+                &AtomicBool::new(false),
+                &mut |_| {},
+            )
+            .unwrap_or_else(|e| panic!("serve: {e}"))
         });
         let _ = ready_rx.recv_timeout(Duration::from_secs(10));
         Self {

@@ -139,7 +139,9 @@ impl DeviceEnd {
 
     /// Serves `server` until `stop` is raised, then shuts its device down. Handshakes
     /// and commands go to the server with the `CLOCK_MONOTONIC` time they were seen;
-    /// while idle the server's watchdog is polled. `on_event` gets the server's events
+    /// while idle the server's watchdog is polled. `estop` raised (by an
+    /// [`EstopWatcher`](super::estop::EstopWatcher) or a signal handler) is taken before
+    /// the next message: the server's emergency stop. `on_event` gets the server's events
     /// after each answer is sent (off the critical path; it must not block for long).
     /// Allocation-free per command.
     pub fn serve<D: DriveDevice>(
@@ -147,6 +149,7 @@ impl DeviceEnd {
         server: &mut DriveServer<D>,
         settings: &ServeSettings,
         stop: &AtomicBool,
+        estop: &AtomicBool,
         on_event: &mut dyn FnMut(&DriveEvent),
     ) -> Result<ServeReport, HalError> {
         let mut report = ServeReport::default();
@@ -157,11 +160,18 @@ impl DeviceEnd {
             if stop.load(Ordering::Relaxed) {
                 break Ok(());
             }
+            if estop.load(Ordering::Relaxed) {
+                server.emergency_stop();
+            }
             let received = match self.wait(server, settings, &mut report, &to_instant) {
                 Ok(r) => r,
                 Err(e) => break Err(e),
             };
             let now_ns = monotonic_ns();
+            if estop.load(Ordering::Relaxed) {
+                // Raised while waiting: before the command is applied.
+                server.emergency_stop();
+            }
             let sent = match received {
                 None => {
                     server.poll(now_ns);

@@ -88,8 +88,8 @@ where
 /// The iceoryx2 domain of one prefix. iceoryx2 keeps a small persistent segment per
 /// domain (a node counter for its ids) that no node removes; the last end to leave
 /// the domain removes it, so that a stopped pair leaves nothing in `/dev/shm`.
-struct Domain {
-    config: Config,
+pub(super) struct Domain {
+    pub config: Config,
 }
 
 impl Drop for Domain {

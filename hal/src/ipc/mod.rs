@@ -42,6 +42,10 @@
 //!   [`DriveServer`](crate::DriveServer) in lockstep or real time. `plant-sim` is its
 //!   first user.
 //!
+//! The emergency stop is the event service `P/estop`: any process of the same user may
+//! notify it ([`estop::raise`]); each end watches it on a thread of its own
+//! ([`estop::EstopWatcher`]) that raises a flag its loop reads every cycle.
+//!
 //! iceoryx2's own signal handling is disabled on every node: the application owns
 //! SIGINT/SIGTERM (with `ctrlc`) and shuts down by dropping the ends, which removes
 //! every file it created.
@@ -49,6 +53,7 @@
 mod controller_end;
 mod device_end;
 mod endpoint;
+pub mod estop;
 
 use std::time::Duration;
 
@@ -97,6 +102,11 @@ impl IpcConfig {
     /// `"<prefix>/drive/session/reply"`.
     pub fn session_reply_service(&self) -> String {
         format!("{}/drive/session/reply", self.service_prefix)
+    }
+
+    /// `"<prefix>/estop"`: the emergency stop (an event service).
+    pub fn estop_service(&self) -> String {
+        format!("{}/estop", self.service_prefix)
     }
 
     /// The iceoryx2 file prefix of this pair: every file it creates in `/dev/shm` and in

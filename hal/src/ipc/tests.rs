@@ -35,7 +35,13 @@ fn serve(
             DriveServer::new(Log::default(), rotary(1), Identity::new("log", "0"), None)
                 .expect("server");
         let report = end
-            .serve(&mut server, &ServeSettings::new(pacing), &stop, &mut |_| {})
+            .serve(
+                &mut server,
+                &ServeSettings::new(pacing),
+                &stop,
+                &AtomicBool::new(false),
+                &mut |_| {},
+            )
             .expect("serve");
         (report, server.device().x)
     })
