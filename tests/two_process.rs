@@ -740,3 +740,51 @@ fn the_emergency_stop_reaches_both_ends_by_event_or_signal() {
         );
     }
 }
+
+#[test]
+fn a_prefix_squatted_by_another_user_is_refused_naming_the_file_and_its_owner() {
+    // Another local user pre-creates iceoryx2's node counter of the prefix (mode 0666 by
+    // iceoryx2's design, predictable name), or truncates it: both ends refuse at once.
+    let prefix = unique_prefix("squat");
+    let file = format!(
+        "/dev/shm/{}9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt",
+        file_prefix(&prefix)
+    );
+    for (case, owner) in [("foreign", Some(65534u32)), ("truncated", None)] {
+        std::fs::write(&file, b"").expect("squat");
+        if let Some(uid) = owner {
+            std::os::unix::fs::chown(&file, Some(uid), Some(uid))
+                .expect("chown (tests run as root)");
+        }
+        let out = bins::plant_sim()
+            .args(["--service-prefix", &prefix])
+            .output()
+            .expect("plant-sim");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert!(!out.status.success(), "{case}\n{err}");
+        assert!(err.contains(&file), "{case}: names the file\n{err}");
+        match owner {
+            Some(_) => assert!(err.contains("is owned by nobody (uid 65534)"), "{err}"),
+            None => assert!(err.contains("is 0 bytes"), "{err}"),
+        }
+        let out = bins::controller()
+            .args([
+                "--backend",
+                "iceoryx2",
+                "--spawn-plant",
+                "--service-prefix",
+                &prefix,
+            ])
+            .args(["--startup-timeout-s", "5"])
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert_eq!(out.status.code(), Some(1), "{case}\n{err}");
+        assert!(
+            err.contains(&file),
+            "{case}: the controller names it too\n{err}"
+        );
+        std::fs::remove_file(&file).expect("clean up");
+    }
+    assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
+}

@@ -278,6 +278,7 @@ where
 {
     pub fn open(config: &IpcConfig, role: Role, names: &Names) -> Result<Self, IpcError> {
         config.validate()?;
+        config.check_files()?;
         let prefix = config.service_prefix.clone();
         let node_name = NodeName::new(role.node).map_err(|e| IpcError::Node {
             prefix: prefix.clone(),

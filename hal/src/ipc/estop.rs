@@ -30,6 +30,7 @@ struct Opened {
 }
 
 fn open(config: &IpcConfig, node_name: &str) -> Result<Opened, IpcError> {
+    config.check_files()?;
     let name = config.estop_service();
     let domain = Domain {
         config: config.iceoryx_config()?,

@@ -128,12 +128,82 @@ impl IpcConfig {
         Ok(())
     }
 
+    /// Refuses a prefix whose iceoryx2 files another user has made, or whose node
+    /// counter was truncated: either would make this end fail or hang later, inside
+    /// iceoryx2, with a message that names neither the file nor the cause.
+    fn check_files(&self) -> Result<(), IpcError> {
+        use std::os::unix::fs::MetadataExt as _;
+        let prefix = self.file_prefix();
+        // SAFETY: geteuid has no preconditions and cannot fail.
+        let me = unsafe { libc::geteuid() };
+        let mut dirs = vec![std::path::PathBuf::from("/dev/shm")];
+        let root = std::path::Path::new("/tmp/iceoryx2");
+        dirs.push(root.to_owned());
+        for sub in ["nodes", "services"] {
+            dirs.push(root.join(sub));
+        }
+        for dir in dirs {
+            let Ok(entries) = std::fs::read_dir(&dir) else {
+                continue;
+            };
+            for e in entries.flatten() {
+                let name = e.file_name();
+                let name = name.to_string_lossy();
+                if !name.starts_with(&prefix) {
+                    continue;
+                }
+                let Ok(meta) = e.metadata() else { continue };
+                let file = e.path().display().to_string();
+                if meta.uid() != me {
+                    return Err(IpcError::Foreign {
+                        file,
+                        owner: user_name(meta.uid()),
+                        prefix: self.service_prefix.clone(),
+                    });
+                }
+                if name.ends_with(".global_mgmt") && meta.len() != GLOBAL_MGMT_BYTES {
+                    return Err(IpcError::Corrupt {
+                        file,
+                        bytes: meta.len(),
+                        prefix: self.service_prefix.clone(),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn iceoryx_config(&self) -> Result<Config, IpcError> {
         // Defaults, not a config file found on the machine: both ends must agree.
         let mut config = Config::default();
         config.global.prefix = FileName::new(self.file_prefix().as_bytes())
             .map_err(|_| IpcError::Prefix(self.service_prefix.clone()))?;
         Ok(config)
+    }
+}
+
+/// Size of iceoryx2 0.10's per-prefix node counter segment (`….global_mgmt`).
+const GLOBAL_MGMT_BYTES: u64 = 16;
+
+/// `name (uid N)`, or `uid N` if the user has no name.
+fn user_name(uid: u32) -> String {
+    // SAFETY: getpwuid returns a pointer into static storage or null; it is read at
+    // once, on this thread, at start-up.
+    let name = unsafe {
+        let pw = libc::getpwuid(uid);
+        if pw.is_null() || (*pw).pw_name.is_null() {
+            None
+        } else {
+            Some(
+                std::ffi::CStr::from_ptr((*pw).pw_name)
+                    .to_string_lossy()
+                    .into_owned(),
+            )
+        }
+    };
+    match name {
+        Some(n) => format!("{n} (uid {uid})"),
+        None => format!("uid {uid}"),
     }
 }
 
@@ -173,6 +243,26 @@ pub enum IpcError {
          running with --service-prefix {prefix}?"
     )]
     NoDrive { prefix: String, timeout_s: f64 },
+    #[error(
+        "{file} is owned by {owner}, not by this user: another user holds service prefix \
+         {prefix}; remove the file as that user or root (rm {file}) or choose another \
+         --service-prefix"
+    )]
+    Foreign {
+        file: String,
+        owner: String,
+        prefix: String,
+    },
+    #[error(
+        "{file} is {bytes} bytes, iceoryx2's node counter has 16: it was tampered with; with \
+         no process on service prefix {prefix} running, remove it (rm {file}) or choose \
+         another --service-prefix"
+    )]
+    Corrupt {
+        file: String,
+        bytes: u64,
+        prefix: String,
+    },
 }
 
 #[cfg(test)]
