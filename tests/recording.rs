@@ -309,3 +309,109 @@ mod failures {
         );
     }
 }
+
+mod envelope {
+    //! The motion envelope with the real binary: a trip that leaves the feedback
+    //! trustworthy ends in a controlled stop (the reference decelerates to rest within
+    //! the axis' acceleration limit while the law tracks it, then the drive is
+    //! disabled), recorded cycle by cycle; the summary names the limit, axis, value and
+    //! cycle.
+
+    use tdc_tests::bins;
+
+    #[test]
+    fn a_following_error_trip_ends_in_a_controlled_stop_within_the_limits() {
+        let dir = std::env::temp_dir().join(format!("tdc-envelope-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let record = dir.join("trip.csv");
+        let summary = dir.join("trip.json");
+        // TDC's error peaks at 0.01 rad early in the run: a 0.005 rad bound trips.
+        let out = bins::controller()
+            .args([
+                "--law",
+                "tdc",
+                "--set",
+                "controller.joint.0.following_error_max=0.005",
+            ])
+            .args(["--set", "controller.joint.0.acceleration_max=2.0"])
+            .arg("--record")
+            .arg(&record)
+            .arg("--summary-json")
+            .arg(&summary)
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert_eq!(out.status.code(), Some(2), "a fault\n{err}");
+        assert!(
+            err.contains("envelope: axis 0 following_error_max:")
+                && err.contains("controlled stop, at rest, drive disabled"),
+            "{err}"
+        );
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
+                .expect("json");
+        assert_eq!(json["ending"], "fault");
+        let trip = &json["trip"];
+        assert_eq!(trip["limit"], "following_error_max", "{json}");
+        assert_eq!(trip["axis_name"], "joint1");
+        assert_eq!(trip["bound"], 0.005);
+        assert!(trip["value"].as_f64().expect("value").abs() > 0.005);
+        assert_eq!(trip["reaction"], "controlled stop");
+        let cycle = trip["cycle"].as_u64().expect("cycle");
+        // The recording: the reference after the trip decelerates at most at 2 rad/s²,
+        // its velocity (from successive positions) never jumps and ends at rest, and the
+        // run ends once it has been at rest for 0.1 s.
+        let text = std::fs::read_to_string(&record).expect("recording");
+        let rows: Vec<(u64, f64)> = text
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[1].parse().expect("cycle"), f[3].parse().expect("ref"))
+            })
+            .collect();
+        let k = rows
+            .iter()
+            .position(|r| r.0 == cycle)
+            .expect("trip cycle recorded");
+        let vel: Vec<f64> = rows.windows(2).map(|w| (w[1].1 - w[0].1) / 1e-3).collect();
+        let v_trip = vel[k.saturating_sub(1)];
+        for w in vel[k.saturating_sub(1)..].windows(2) {
+            assert!(
+                (w[1] - w[0]).abs() <= 2.0 * 1e-3 + 1e-9,
+                "the stop reference changes speed by {} in one period",
+                w[1] - w[0]
+            );
+        }
+        assert!(vel.last().expect("v").abs() < 1e-9, "at rest at the end");
+        let stop_s = (rows.len() - 1 - k) as f64 * 1e-3;
+        let expected = v_trip.abs() / 2.0 + 0.1;
+        assert!(
+            (stop_s - expected).abs() < 0.01,
+            "stopped after {stop_s} s, expected {expected} s"
+        );
+    }
+
+    #[test]
+    fn soft_limits_that_the_trajectory_would_leave_are_refused_at_start() {
+        let out = bins::controller()
+            .args(["--set", "controller.joint.0.position_max=0.1"])
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert_eq!(out.status.code(), Some(1));
+        assert!(
+            err.contains("key `controller.joint[0].position_max` = 0.1: the trajectory moves over"),
+            "{err}"
+        );
+        let out = bins::controller()
+            .args(["--set", "controller.joint.0.velocity_max=0.1"])
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert!(
+            err.contains("key `controller.joint[0].velocity_max` = 0.1: the trajectory needs"),
+            "{err}"
+        );
+    }
+}

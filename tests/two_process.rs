@@ -579,14 +579,16 @@ fn plant_sim_serves_a_mock_drive_to_the_end_of_a_run() {
         "5",
     ]));
     plant.wait_for_line("serving", PATIENCE);
-    let out = run_ok(bins::controller().args([
-        "--backend",
-        "iceoryx2",
-        "--service-prefix",
-        &prefix,
-        "--duration-s",
-        "2",
-    ]));
+    // The mock does not track like the arm: the envelope is opened wide for it (with
+    // the defaults its following error trips a controlled stop, rightly).
+    let out = run_ok(
+        bins::controller()
+            .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
+            .args(["--duration-s", "2"])
+            .args(["--set", "controller.joint.0.position_min=-3"])
+            .args(["--set", "controller.joint.0.position_max=3"])
+            .args(["--set", "controller.joint.0.following_error_max=6"]),
+    );
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(table.contains("2000 cycles"), "{table}");
     let err = String::from_utf8_lossy(&out.stderr);

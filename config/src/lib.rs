@@ -153,6 +153,41 @@ pub struct ControllerParams {
     pub law: LawKind,
     pub lowpass_cutoff_rad_s: Option<f64>,
     pub joint: [JointGains; MAX_AXES],
+    /// The motion envelope of each axis.
+    pub envelope: [AxisEnvelope; MAX_AXES],
+}
+
+/// The motion envelope of one axis, SI (rad or m, and the command's unit). Checked every
+/// cycle before the command leaves the controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisEnvelope {
+    /// Soft limits on the reference and on the measured position. Default: home ± 2 ×
+    /// the trajectory's amplitude.
+    pub position_min: f64,
+    pub position_max: f64,
+    /// Reference speed. Default: twice the trajectory's peak.
+    pub velocity_max: f64,
+    /// Reference acceleration, and the deceleration of a controlled stop. Default:
+    /// twice the trajectory's peak.
+    pub acceleration_max: f64,
+    /// |θd − θ|. Default: 0.05 rad (rotary) or 5 mm (linear).
+    pub following_error_max: f64,
+    /// |u(k) − u(k−1)| / L. Default: the whole command range per period (no bound:
+    /// TDC's command steps where friction reverses and with sensor noise; set it to
+    /// what a drive tolerates).
+    pub command_slew_per_s: f64,
+}
+
+impl AxisEnvelope {
+    /// No limit at all (unused axes).
+    pub const OPEN: Self = Self {
+        position_min: f64::NEG_INFINITY,
+        position_max: f64::INFINITY,
+        velocity_max: f64::INFINITY,
+        acceleration_max: f64::INFINITY,
+        following_error_max: f64::INFINITY,
+        command_slew_per_s: f64::INFINITY,
+    };
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -86,6 +86,20 @@ pub struct RawJointGains {
     /// φ, the boundary-layer width of sat(s, φ) eq. (29), in units of s (rad/s or m/s).
     #[serde(default)]
     pub phi: f64,
+    /// Motion envelope, checked every cycle before the command is sent (defaults from
+    /// the trajectory and the drive; see `AxisEnvelope`). Soft position limits on the
+    /// reference and the measured position, rad or m.
+    pub position_min: Option<f64>,
+    pub position_max: Option<f64>,
+    /// Largest reference speed, rad/s or m/s.
+    pub velocity_max: Option<f64>,
+    /// Largest reference acceleration, rad/s² or m/s²; also the deceleration of a
+    /// controlled stop.
+    pub acceleration_max: Option<f64>,
+    /// Largest |θd − θ|, rad or m.
+    pub following_error_max: Option<f64>,
+    /// Largest change of the command, command unit per s.
+    pub command_slew_per_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]

@@ -13,7 +13,8 @@ use hal::{
     Identity, MAX_AXES, SessionRequest,
 };
 
-use crate::law::{LawOutput, TdcLaw};
+use crate::envelope::{Envelope, Reaction, StopProfile, Trip};
+use crate::law::{LawOutput, Reference, TdcLaw};
 use crate::trajectory::Trajectory;
 
 /// A monotonic clock in ns, for timing only.
@@ -64,7 +65,7 @@ pub struct CycleRecord {
 }
 
 /// Why a run stopped early. `Copy`: made on the real-time path.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum RunError {
     #[error("cycle {cycle}: drive exchange failed: {error}")]
     Hal { cycle: u64, error: HalError },
@@ -73,6 +74,16 @@ pub enum RunError {
         cycle: u64,
         faults: Faults,
         error: WireDeviceError,
+    },
+    /// The envelope tripped and the command was not sent.
+    #[error("cycle {}: envelope: {trip}: {}, drive disabled", trip.cycle, reaction.name())]
+    Trip { trip: Trip, reaction: Reaction },
+    /// A controlled stop has brought every axis to rest: the run ends.
+    #[error("cycle {}: envelope: {trip}: controlled stop, at rest, drive disabled", trip.cycle)]
+    Stopped {
+        trip: Trip,
+        /// Always [`Reaction::ControlledStop`].
+        reaction: Reaction,
     },
 }
 
@@ -187,6 +198,15 @@ pub struct Controller<B> {
     drive: Identity,
     /// The record of a cycle whose command was sent but whose answer failed.
     failed: Option<CycleRecord>,
+    envelope: Envelope,
+    /// A controlled stop under way.
+    stop: Option<StopProfile>,
+    /// The trip that began it.
+    trip: Option<Trip>,
+    /// The reference the law tracked last (a controlled stop starts from it).
+    last_reference: Reference,
+    /// The command sent last.
+    last_command: [f64; MAX_AXES],
 }
 
 /// The identity this controller sends at the handshake.
@@ -284,6 +304,11 @@ impl<B: DriveBackend> Controller<B> {
             },
             drive,
             failed: None,
+            envelope: Envelope::new(preset.controller.envelope, axes, preset.controller.period_s),
+            stop: None,
+            trip: None,
+            last_reference: Trajectory::new(preset.trajectory, axes).at(0.0),
+            last_command: [0.0; MAX_AXES],
         }
     }
 
@@ -332,11 +357,54 @@ impl<B: DriveBackend> Controller<B> {
 
     /// One full cycle: the law at t = k·L on θ(k), then the exchange that applies the
     /// command for the next period and returns θ(k+1).
+    ///
+    /// The motion envelope is checked on the reference and the measured position before
+    /// the law, and on the command after it, before anything is sent ([`crate::envelope`]):
+    /// a trip that leaves the feedback trustworthy begins a controlled stop (this cycle
+    /// already tracks the stop reference), one that does not ends the cycle with
+    /// [`RunError::Trip`] and nothing sent. A finished controlled stop ends the run with
+    /// [`RunError::Stopped`] after its last exchange.
     pub fn cycle<C: Clock>(&mut self, clock: &C) -> Result<CycleRecord, RunError> {
         let t0 = clock.now_ns();
         let t = self.cycle as f64 * self.period_s;
-        let reference = self.trajectory.at(t);
+        let mut reference = match &self.stop {
+            Some(stop) => stop.at(t),
+            None => self.trajectory.at(t),
+        };
+        if let Err(trip) =
+            self.envelope
+                .check_inputs(&reference, &self.position, self.stop.is_some(), self.cycle)
+        {
+            match trip.limit.reaction() {
+                Reaction::ControlledStop => {
+                    // From the state the law tracked last, one period ago: the stop
+                    // reference continues it (position and velocity continuous).
+                    let t_last = t - self.period_s;
+                    let stop = StopProfile::new(&self.last_reference, t_last, &self.envelope);
+                    reference = stop.at(t);
+                    self.stop = Some(stop);
+                    self.trip = Some(trip);
+                }
+                Reaction::SafeOutput => {
+                    return Err(RunError::Trip {
+                        trip,
+                        reaction: Reaction::SafeOutput,
+                    });
+                }
+            }
+        }
         let out = self.law.step(&reference, &self.position);
+        if let Err(trip) = self
+            .envelope
+            .check_command(&out.command, &self.last_command, self.cycle)
+        {
+            return Err(RunError::Trip {
+                trip,
+                reaction: Reaction::SafeOutput,
+            });
+        }
+        self.last_reference = reference;
+        self.last_command = out.command;
         self.seq += 1;
         let mut cmd =
             DriveCommand::zeroed(self.seq, self.cycle * self.period_ns, self.mode, self.axes);
@@ -377,7 +445,22 @@ impl<B: DriveBackend> Controller<B> {
             self.failed = Some(record);
             return Err(e);
         }
+        if let (Some(stop), Some(trip)) = (&self.stop, self.trip)
+            && stop.done(t)
+        {
+            // At rest and held: this cycle's record is kept, then the run ends.
+            self.failed = Some(record);
+            return Err(RunError::Stopped {
+                trip,
+                reaction: Reaction::ControlledStop,
+            });
+        }
         Ok(record)
+    }
+
+    /// The trip that began a controlled stop, if one did.
+    pub fn trip(&self) -> Option<&Trip> {
+        self.trip.as_ref()
     }
 
     /// Moves the trajectory time on by `n` periods without commanding (after an overrun

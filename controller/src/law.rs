@@ -221,6 +221,7 @@ mod tests {
             law: kind,
             lowpass_cutoff_rad_s: None,
             joint: [g; MAX_AXES],
+            envelope: [config::AxisEnvelope::OPEN; MAX_AXES],
         }
     }
 

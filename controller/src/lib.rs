@@ -3,6 +3,8 @@
 //! - [`law`]: TDC, TDCSA and TDCGE, pure per-step functions;
 //! - [`trajectory`]: the paper's reference trajectories with exact derivatives;
 //! - [`cycle`]: one control cycle over any [`hal::DriveBackend`];
+//! - [`envelope`]: the motion envelope checked before every send, and the controlled
+//!   stop;
 //! - [`recorder`]: the lock-free, loss-counting cycle recorder and its writer thread;
 //! - [`report`]: the tracking table and the summary JSON;
 //! - [`runtime`]: the loop that owns time (lockstep or 1 kHz on an absolute clock);
@@ -13,6 +15,7 @@
 //! drive I/O) is decided by the binary.
 
 pub mod cycle;
+pub mod envelope;
 pub mod law;
 pub mod recorder;
 pub mod report;

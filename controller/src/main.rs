@@ -17,7 +17,7 @@ use config::runtime::{BackendKind, Mode, Overrun};
 use config::{ConfigError, Preset};
 use controller::cycle::{Controller, StartError, TrackingStats};
 use controller::recorder::{Layout, Overflow, RecordFile, RecordSink, Recorder};
-use controller::report::{EndingKind, RecordingSummary, Summary};
+use controller::report::{EndingKind, RecordingSummary, Summary, TripSummary};
 use controller::rt::{self, RtSettings};
 use controller::runtime::{self, Ending, OverrunPolicy, Pacing};
 use controller::timing::TimingStats;
@@ -93,7 +93,11 @@ impl AppError {
     /// The ending this error is, for the exit code.
     fn ending(&self) -> EndingKind {
         match self {
-            Self::Run(controller::RunError::DriveFault { .. })
+            Self::Run(
+                controller::RunError::DriveFault { .. }
+                | controller::RunError::Trip { .. }
+                | controller::RunError::Stopped { .. },
+            )
             | Self::Overrun { .. }
             | Self::EmergencyStop { .. } => EndingKind::Fault,
             _ => EndingKind::Error,
@@ -381,9 +385,14 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                         .to_string(),
                     ),
                 ),
-                (Ending::Failed(e @ controller::RunError::DriveFault { .. }), _) => {
-                    (EndingKind::Fault, Some(e.to_string()))
-                }
+                (
+                    Ending::Failed(
+                        e @ (controller::RunError::DriveFault { .. }
+                        | controller::RunError::Trip { .. }
+                        | controller::RunError::Stopped { .. }),
+                    ),
+                    _,
+                ) => (EndingKind::Fault, Some(e.to_string())),
                 (Ending::Failed(e), _) => (EndingKind::Error, Some(e.to_string())),
                 (Ending::EmergencyStop { cycle }, _) => (
                     EndingKind::Fault,
@@ -397,6 +406,24 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             };
             summary.ending = kind;
             summary.reason = reason;
+            if let Ending::Failed(
+                controller::RunError::Trip { trip, reaction }
+                | controller::RunError::Stopped {
+                    trip,
+                    reaction: reaction @ controller::envelope::Reaction::ControlledStop,
+                },
+            ) = ending
+            {
+                summary.trip = Some(TripSummary {
+                    limit: trip.limit.name().to_owned(),
+                    axis: trip.axis,
+                    axis_name: preset.drive.axis[trip.axis].name().to_owned(),
+                    value: trip.value,
+                    bound: trip.bound,
+                    cycle: trip.cycle,
+                    reaction: reaction.name().to_owned(),
+                });
+            }
             (summary, ending, recording_error)
         }
         Err(e) => return Err(e),

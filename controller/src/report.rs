@@ -50,6 +50,9 @@ pub struct Summary {
     /// Why, when it did not complete.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// The envelope trip that ended the run, if one did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trip: Option<TripSummary>,
     pub plant: String,
     pub law: String,
     pub backend: String,
@@ -61,6 +64,19 @@ pub struct Summary {
     pub recording: Option<RecordingSummary>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub timing: Option<serde_json::Value>,
+}
+
+/// An envelope trip: which limit, where, the value against the bound, the reaction.
+#[derive(Debug, Clone, Serialize)]
+pub struct TripSummary {
+    pub limit: String,
+    pub axis: usize,
+    pub axis_name: String,
+    /// SI (rad, m, rad/s, …, or command unit per s for the slew).
+    pub value: f64,
+    pub bound: f64,
+    pub cycle: u64,
+    pub reaction: String,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -92,6 +108,7 @@ impl Summary {
         Self {
             ending: EndingKind::Completed,
             reason: None,
+            trip: None,
             plant: preset.name().to_owned(),
             law: preset.controller.law.name().to_owned(),
             backend: backend.to_owned(),

@@ -42,7 +42,7 @@ pub enum Pacing {
 }
 
 /// Why a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Ending {
     /// All requested cycles ran.
     Completed,

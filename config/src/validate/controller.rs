@@ -194,6 +194,7 @@ pub(super) fn controller(
         law,
         lowpass_cutoff_rad_s,
         joint,
+        envelope: [crate::AxisEnvelope::OPEN; MAX_AXES],
     })
 }
 

@@ -2,6 +2,7 @@
 
 mod controller;
 mod drive;
+mod envelope;
 mod plant;
 
 use hal::MAX_AXES;
@@ -79,7 +80,15 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
     let initial_position = plant::initial_position(&c, &raw.plant, axes, trajectory.home)?;
 
     // Controller.
-    let controller = controller::controller(&c, &raw.controller, timing, &model, axes)?;
+    let mut controller = controller::controller(&c, &raw.controller, timing, &model, axes)?;
+    controller.envelope = envelope::envelope(
+        &c,
+        &raw.controller,
+        &trajectory,
+        &drive,
+        timing.period_s,
+        &initial_position,
+    )?;
 
     Ok(Preset {
         name: fixed_name(&raw.name),

@@ -1,0 +1,374 @@
+//! The motion envelope, checked every cycle before the command leaves the controller,
+//! and the controlled stop it falls back on.
+//!
+//! Two reactions, by what the trip says of the feedback:
+//! - **controlled stop** (the feedback can be trusted: a soft position limit, the
+//!   reference's speed or acceleration, the following error): the reference is replaced
+//!   by a [`StopProfile`] that decelerates each axis from its last reference state to
+//!   rest at `acceleration_max` (velocity continuous), the law keeps tracking it, and
+//!   once every axis has been at rest for [`HOLD_S`] the drive is disabled;
+//! - **immediate safe output** (it cannot: a non-finite position, reference or command,
+//!   a command that jumps faster than `command_slew_per_s`): nothing more is sent but
+//!   the disabling command.
+//!
+//! During a controlled stop only the immediate checks apply (the trip that started it
+//! would otherwise trip again). Everything here is `Copy` and allocation-free.
+
+use config::AxisEnvelope;
+use hal::MAX_AXES;
+
+use crate::law::Reference;
+
+/// How long a controlled stop holds the axes at rest before the drive is disabled, s.
+pub const HOLD_S: f64 = 0.1;
+
+/// Which limit tripped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Limit {
+    PositionMin,
+    PositionMax,
+    ReferencePositionMin,
+    ReferencePositionMax,
+    Velocity,
+    Acceleration,
+    FollowingError,
+    CommandSlew,
+    NonFinitePosition,
+    NonFiniteReference,
+    NonFiniteCommand,
+}
+
+impl Limit {
+    /// The preset key of the limit (`following_error_max`), or what was not finite.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::PositionMin => "position_min (measured)",
+            Self::PositionMax => "position_max (measured)",
+            Self::ReferencePositionMin => "position_min (reference)",
+            Self::ReferencePositionMax => "position_max (reference)",
+            Self::Velocity => "velocity_max",
+            Self::Acceleration => "acceleration_max",
+            Self::FollowingError => "following_error_max",
+            Self::CommandSlew => "command_slew_per_s",
+            Self::NonFinitePosition => "a finite measured position",
+            Self::NonFiniteReference => "a finite reference",
+            Self::NonFiniteCommand => "a finite command",
+        }
+    }
+
+    /// What a trip of this limit leads to.
+    pub const fn reaction(self) -> Reaction {
+        match self {
+            Self::CommandSlew
+            | Self::NonFinitePosition
+            | Self::NonFiniteReference
+            | Self::NonFiniteCommand => Reaction::SafeOutput,
+            _ => Reaction::ControlledStop,
+        }
+    }
+}
+
+/// The two reactions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reaction {
+    /// Decelerate to rest within the limits while tracking, then disable.
+    ControlledStop,
+    /// Send nothing more but the disabling command.
+    SafeOutput,
+}
+
+impl Reaction {
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::ControlledStop => "controlled stop",
+            Self::SafeOutput => "immediate safe output",
+        }
+    }
+}
+
+/// One trip: which limit, on which axis, the value and the bound, in which cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trip {
+    pub limit: Limit,
+    pub axis: usize,
+    pub value: f64,
+    pub bound: f64,
+    pub cycle: u64,
+}
+
+impl core::fmt::Display for Trip {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "axis {} {}: {} against {}",
+            self.axis,
+            self.limit.name(),
+            self.value,
+            self.bound
+        )
+    }
+}
+
+/// The checks of one controller.
+#[derive(Debug, Clone, Copy)]
+pub struct Envelope {
+    axis: [AxisEnvelope; MAX_AXES],
+    axes: usize,
+    period_s: f64,
+}
+
+impl Envelope {
+    pub fn new(axis: [AxisEnvelope; MAX_AXES], axes: usize, period_s: f64) -> Self {
+        Self {
+            axis,
+            axes,
+            period_s,
+        }
+    }
+
+    pub fn axis(&self, i: usize) -> &AxisEnvelope {
+        &self.axis[i]
+    }
+
+    /// Before the law: the reference and what was measured. `stopping`: only the
+    /// immediate checks.
+    pub fn check_inputs(
+        &self,
+        reference: &Reference,
+        position: &[f64; MAX_AXES],
+        stopping: bool,
+        cycle: u64,
+    ) -> Result<(), Trip> {
+        for i in 0..self.axes {
+            let e = &self.axis[i];
+            let trip = |limit, value, bound| {
+                Err(Trip {
+                    limit,
+                    axis: i,
+                    value,
+                    bound,
+                    cycle,
+                })
+            };
+            let (p, v, a) = (reference.pos[i], reference.vel[i], reference.acc[i]);
+            if !(p.is_finite() && v.is_finite() && a.is_finite()) {
+                return trip(Limit::NonFiniteReference, p, 0.0);
+            }
+            let x = position[i];
+            if !x.is_finite() {
+                return trip(Limit::NonFinitePosition, x, 0.0);
+            }
+            if stopping {
+                continue;
+            }
+            if p < e.position_min {
+                return trip(Limit::ReferencePositionMin, p, e.position_min);
+            }
+            if p > e.position_max {
+                return trip(Limit::ReferencePositionMax, p, e.position_max);
+            }
+            if v.abs() > e.velocity_max {
+                return trip(Limit::Velocity, v, e.velocity_max);
+            }
+            if a.abs() > e.acceleration_max {
+                return trip(Limit::Acceleration, a, e.acceleration_max);
+            }
+            if x < e.position_min {
+                return trip(Limit::PositionMin, x, e.position_min);
+            }
+            if x > e.position_max {
+                return trip(Limit::PositionMax, x, e.position_max);
+            }
+            if (p - x).abs() > e.following_error_max {
+                return trip(Limit::FollowingError, p - x, e.following_error_max);
+            }
+        }
+        Ok(())
+    }
+
+    /// After the law, before the send: the command itself, against the last one sent.
+    pub fn check_command(
+        &self,
+        command: &[f64; MAX_AXES],
+        last: &[f64; MAX_AXES],
+        cycle: u64,
+    ) -> Result<(), Trip> {
+        for i in 0..self.axes {
+            let u = command[i];
+            if !u.is_finite() {
+                return Err(Trip {
+                    limit: Limit::NonFiniteCommand,
+                    axis: i,
+                    value: u,
+                    bound: 0.0,
+                    cycle,
+                });
+            }
+            let rate = (u - last[i]).abs() / self.period_s;
+            if rate > self.axis[i].command_slew_per_s {
+                return Err(Trip {
+                    limit: Limit::CommandSlew,
+                    axis: i,
+                    value: rate,
+                    bound: self.axis[i].command_slew_per_s,
+                    cycle,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A controlled stop: from a reference state, each axis decelerates at its
+/// `acceleration_max` to rest and stays there. Velocity is continuous; acceleration
+/// steps to the deceleration.
+#[derive(Debug, Clone, Copy)]
+pub struct StopProfile {
+    t0: f64,
+    p0: [f64; MAX_AXES],
+    v0: [f64; MAX_AXES],
+    decel: [f64; MAX_AXES],
+    axes: usize,
+    /// When the last axis comes to rest, s after `t0`.
+    duration_s: f64,
+}
+
+impl StopProfile {
+    /// From `from` (the last reference the law tracked), beginning at time `t0`.
+    pub fn new(from: &Reference, t0: f64, envelope: &Envelope) -> Self {
+        let mut p0 = [0.0; MAX_AXES];
+        let mut v0 = [0.0; MAX_AXES];
+        let mut decel = [0.0; MAX_AXES];
+        let mut duration_s: f64 = 0.0;
+        for i in 0..envelope.axes {
+            p0[i] = from.pos[i];
+            v0[i] = from.vel[i];
+            decel[i] = envelope.axis(i).acceleration_max;
+            duration_s = duration_s.max(v0[i].abs() / decel[i]);
+        }
+        Self {
+            t0,
+            p0,
+            v0,
+            decel,
+            axes: envelope.axes,
+            duration_s,
+        }
+    }
+
+    /// The stop reference at time `t`.
+    pub fn at(&self, t: f64) -> Reference {
+        let tau = (t - self.t0).max(0.0);
+        let mut r = Reference::default();
+        for i in 0..self.axes {
+            let (p0, v0, d) = (self.p0[i], self.v0[i], self.decel[i]);
+            let s = v0.signum();
+            let t_stop = v0.abs() / d;
+            if tau < t_stop {
+                r.pos[i] = p0 + v0 * tau - 0.5 * s * d * tau * tau;
+                r.vel[i] = v0 - s * d * tau;
+                r.acc[i] = -s * d;
+            } else {
+                r.pos[i] = p0 + 0.5 * v0 * t_stop;
+            }
+        }
+        r
+    }
+
+    /// Whether every axis has been at rest for [`HOLD_S`] at time `t`.
+    pub fn done(&self, t: f64) -> bool {
+        t - self.t0 >= self.duration_s + HOLD_S
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn envelope() -> Envelope {
+        let mut axis = [AxisEnvelope::OPEN; MAX_AXES];
+        axis[0] = AxisEnvelope {
+            position_min: -1.0,
+            position_max: 1.0,
+            velocity_max: 2.0,
+            acceleration_max: 4.0,
+            following_error_max: 0.1,
+            command_slew_per_s: 1000.0,
+        };
+        Envelope::new(axis, 1, 0.001)
+    }
+
+    fn reference(p: f64, v: f64, a: f64) -> Reference {
+        let mut r = Reference::default();
+        r.pos[0] = p;
+        r.vel[0] = v;
+        r.acc[0] = a;
+        r
+    }
+
+    #[test]
+    fn each_limit_trips_with_its_reaction() {
+        let e = envelope();
+        let ok = reference(0.5, 1.0, 1.0);
+        let at = |x: f64| {
+            let mut p = [0.0; MAX_AXES];
+            p[0] = x;
+            p
+        };
+        assert_eq!(e.check_inputs(&ok, &at(0.45), false, 7), Ok(()));
+        let cases = [
+            (reference(1.2, 0.0, 0.0), 1.2, Limit::ReferencePositionMax),
+            (reference(0.5, -2.5, 0.0), 0.5, Limit::Velocity),
+            (reference(0.5, 0.0, 5.0), 0.5, Limit::Acceleration),
+            (ok, 0.3, Limit::FollowingError),
+            (reference(0.0, 0.0, 0.0), -1.05, Limit::PositionMin),
+            (ok, f64::NAN, Limit::NonFinitePosition),
+            (
+                reference(f64::INFINITY, 0.0, 0.0),
+                0.0,
+                Limit::NonFiniteReference,
+            ),
+        ];
+        for (r, x, limit) in cases {
+            let trip = e.check_inputs(&r, &at(x), false, 7).expect_err("trips");
+            assert_eq!(trip.limit, limit);
+            assert_eq!(trip.cycle, 7);
+        }
+        assert_eq!(Limit::FollowingError.reaction(), Reaction::ControlledStop);
+        assert_eq!(Limit::NonFinitePosition.reaction(), Reaction::SafeOutput);
+        // While stopping, only what is not finite trips.
+        assert_eq!(e.check_inputs(&ok, &at(0.3), true, 8), Ok(()));
+        assert!(e.check_inputs(&ok, &at(f64::NAN), true, 8).is_err());
+        let mut u = [0.0; MAX_AXES];
+        u[0] = 2.0; // 2000 per s against 1000
+        let trip = e.check_command(&u, &[0.0; MAX_AXES], 9).expect_err("slew");
+        assert_eq!(trip.limit, Limit::CommandSlew);
+        assert_eq!(trip.limit.reaction(), Reaction::SafeOutput);
+    }
+
+    #[test]
+    fn a_controlled_stop_decelerates_to_rest_without_a_velocity_jump() {
+        let e = envelope();
+        let stop = StopProfile::new(&reference(0.2, 1.6, 3.0), 5.0, &e);
+        let start = stop.at(5.0);
+        assert_eq!(
+            (start.pos[0], start.vel[0]),
+            (0.2, 1.6),
+            "continuous at the trip"
+        );
+        let mut last_v = 1.6;
+        for k in 0..1000 {
+            let r = stop.at(5.0 + f64::from(k) * 1e-3);
+            assert!(r.vel[0] <= last_v + 1e-12, "never speeds up");
+            assert!(r.vel[0] >= 0.0, "never reverses");
+            assert!(r.acc[0].abs() <= 4.0);
+            last_v = r.vel[0];
+        }
+        // At rest after v0/d = 0.4 s, 0.2 + 1.6·0.4/2 = 0.52 further on.
+        let end = stop.at(5.5);
+        assert_eq!(end.vel[0], 0.0);
+        assert!((end.pos[0] - 0.52).abs() < 1e-12);
+        assert!(!stop.done(5.45));
+        assert!(stop.done(5.5 + 1e-9));
+    }
+}
