@@ -21,6 +21,9 @@ use crate::backend::{ErrorKind, HalError};
 
 pub(super) type Service = ipc::Service;
 
+/// Shortest wait handed to the listener; less is polled.
+const SHORTEST_BLOCK: std::time::Duration = std::time::Duration::from_micros(50);
+
 /// Samples a subscriber can hold before the oldest is overwritten. One is in flight in
 /// lockstep; the slack absorbs a burst of handshakes or stale answers.
 const BUFFER: usize = 4;
@@ -380,7 +383,16 @@ where
         if now >= deadline {
             return Ok(());
         }
-        match self.listener.timed_wait(|_| {}, deadline - now) {
+        // iceoryx2 0.10 hands the timeout to SO_RCVTIMEO as a timeval, truncated to µs:
+        // under 1 µs it becomes 0, which the kernel reads as "wait for ever", and a short
+        // one sleeps a whole timer tick (ms). So what is left under SHORTEST_BLOCK is not
+        // slept: the caller's loop polls it away.
+        let timeout = deadline - now;
+        if timeout < SHORTEST_BLOCK {
+            core::hint::spin_loop();
+            return Ok(());
+        }
+        match self.listener.timed_wait(|_| {}, timeout) {
             Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
             Err(_) => Err(HalError::new(
                 ErrorKind::Transport,

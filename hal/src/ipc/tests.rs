@@ -129,3 +129,29 @@ fn a_missing_drive_is_named_with_the_prefix() {
     assert!(text.contains(&config.service_prefix), "{text}");
     assert!(text.contains("--service-prefix"), "{text}");
 }
+
+#[test]
+fn regression_a_wait_shorter_than_a_microsecond_does_not_block_for_ever() {
+    // The listener's timed wait turned a timeout under 1 µs into "no timeout": a drive
+    // polling right up to its deadline hung for good (seen with --wake-early-us 1000).
+    let (tx, rx) = std::sync::mpsc::channel();
+    let config = IpcConfig {
+        spin: Duration::ZERO,
+        ..prefix("sub-us-wait")
+    };
+    let waiter = std::thread::spawn(move || {
+        let mut end = DeviceEnd::open(&config).expect("drive end");
+        for _ in 0..1000 {
+            // No spin: straight to the listener with what is left of 900 ns.
+            assert!(
+                end.receive(Duration::from_nanos(900))
+                    .expect("receive")
+                    .is_none()
+            );
+        }
+        let _ = tx.send(());
+    });
+    rx.recv_timeout(Duration::from_secs(30))
+        .expect("1000 waits of 900 ns returned (none blocked for ever)");
+    waiter.join().expect("waiter");
+}
