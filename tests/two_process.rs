@@ -669,41 +669,31 @@ fn a_silent_drive_ends_a_realtime_run_within_the_feedback_deadline() {
 
 #[test]
 fn the_emergency_stop_reaches_both_ends_by_event_or_signal() {
-    // (how it is raised, what the controller says, the drive's lifecycle)
+    // (how it is raised, what the controller says, whether the drive hears it)
     type Raise = fn(&Running, &Running, &str);
-    let cases: [(&str, Raise, &str, &[&str]); 3] = [
+    let cases: [(&str, Raise, &str, bool); 3] = [
         (
             "controller --estop",
             |_, _, prefix| {
                 run_ok(bins::controller().args(["--estop", "--service-prefix", prefix]));
             },
             "emergency stop",
-            &[
-                "configure",
-                "activate",
-                "safe stop (emergency stop)",
-                "shutdown",
-            ],
+            true,
         ),
         (
             "SIGUSR1 to plant-sim",
             |_, plant, _| plant.signal(bins::SIGUSR1),
             "drive fault: emergency stop",
-            &[
-                "configure",
-                "activate",
-                "safe stop (emergency stop)",
-                "shutdown",
-            ],
+            true,
         ),
         (
             "SIGUSR1 to the controller",
             |ctl, _, _| ctl.signal(bins::SIGUSR1),
             "emergency stop: the drive was disabled",
-            &["configure", "activate", "deactivate", "shutdown"],
+            false,
         ),
     ];
-    for (k, (how, raise, said, hooks_seen)) in cases.into_iter().enumerate() {
+    for (k, (how, raise, said, drive_hears)) in cases.into_iter().enumerate() {
         let prefix = unique_prefix(&format!("estop-{k}"));
         let summary = tmp(&format!("estop-{k}.json"));
         let mut plant = Running::spawn(bins::plant_sim().args(["--service-prefix", &prefix]));
@@ -734,7 +724,23 @@ fn the_emergency_stop_reaches_both_ends_by_event_or_signal() {
         plant.signal(SIGINT);
         let (status, _, stderr) = plant.finish();
         assert!(status.success(), "{how}: {stderr}");
-        assert_eq!(hooks(&stderr), hooks_seen, "{how}\n{stderr}");
+        // The drive goes to its safe output either way: safe-stopped by its own e-stop,
+        // or already disabled by the controller's, whichever came first.
+        let seen = hooks(&stderr);
+        assert!(
+            seen == [
+                "configure",
+                "activate",
+                "safe stop (emergency stop)",
+                "shutdown"
+            ] || seen == ["configure", "activate", "deactivate", "shutdown"],
+            "{how}: {seen:?}\n{stderr}"
+        );
+        assert_eq!(
+            stderr.contains("emergency stop: safe output until the next session"),
+            drive_hears,
+            "{how}\n{stderr}"
+        );
         assert_eq!(
             shm_files(&file_prefix(&prefix)),
             Vec::<String>::new(),

@@ -61,6 +61,8 @@ pub enum DriveEvent {
     SafeStop { reason: Faults, at_ns: u64 },
     /// A device operation failed.
     DeviceFailed { error: DeviceError },
+    /// The emergency stop was raised: safe output until the next session.
+    EmergencyStop,
     /// The server shut the device down.
     Shutdown,
 }
@@ -381,6 +383,7 @@ impl<D: DriveDevice> DriveServer<D> {
     /// session.
     pub fn emergency_stop(&mut self) {
         if !self.faults.contains(Faults::EMERGENCY_STOP) {
+            self.event(DriveEvent::EmergencyStop);
             self.fault(Faults::EMERGENCY_STOP, self.time_ns);
         }
     }

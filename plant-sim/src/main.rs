@@ -259,6 +259,9 @@ fn log_event(e: &DriveEvent, own: &hal::DriveConfig, prefix: &str) {
             tracing::warn!("lifecycle: safe stop ({reason})");
         }
         DriveEvent::DeviceFailed { error } => tracing::error!("lifecycle: error: {error}"),
+        DriveEvent::EmergencyStop => {
+            tracing::warn!("emergency stop: safe output until the next session");
+        }
         DriveEvent::Shutdown => tracing::info!("lifecycle: shutdown"),
     }
 }
