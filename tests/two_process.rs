@@ -494,7 +494,7 @@ fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_an
         // The read latched at t = 2.000 s answers the command of cycle 1999.
         assert!(
             err.contains(
-                "error: cycle 2000: drive fault: device (axis 1: encoder: injected read failure)"
+                "error: cycle 1999: drive fault: device (axis 1: encoder: injected read failure)"
             ),
             "{backend}\n{err}"
         );

@@ -205,8 +205,12 @@ pub struct Controller<B> {
     trip: Option<Trip>,
     /// The reference the law tracked last (a controlled stop starts from it).
     last_reference: Reference,
+    /// Its time (a skip after an overrun puts it more than a period back).
+    last_reference_t: f64,
     /// The command sent last.
     last_command: [f64; MAX_AXES],
+    /// The stamp of the command sent last.
+    last_stamp: Option<u64>,
 }
 
 /// The identity this controller sends at the handshake.
@@ -308,7 +312,9 @@ impl<B: DriveBackend> Controller<B> {
             stop: None,
             trip: None,
             last_reference: Trajectory::new(preset.trajectory, axes).at(0.0),
+            last_reference_t: -preset.controller.period_s,
             last_command: [0.0; MAX_AXES],
+            last_stamp: None,
         }
     }
 
@@ -379,8 +385,11 @@ impl<B: DriveBackend> Controller<B> {
                 Reaction::ControlledStop => {
                     // From the state the law tracked last, one period ago: the stop
                     // reference continues it (position and velocity continuous).
-                    let t_last = t - self.period_s;
-                    let stop = StopProfile::new(&self.last_reference, t_last, &self.envelope);
+                    let stop = StopProfile::new(
+                        &self.last_reference,
+                        self.last_reference_t,
+                        &self.envelope,
+                    );
                     reference = stop.at(t);
                     self.stop = Some(stop);
                     self.trip = Some(trip);
@@ -404,10 +413,12 @@ impl<B: DriveBackend> Controller<B> {
             });
         }
         self.last_reference = reference;
+        self.last_reference_t = t;
         self.last_command = out.command;
         self.seq += 1;
-        let mut cmd =
-            DriveCommand::zeroed(self.seq, self.cycle * self.period_ns, self.mode, self.axes);
+        let stamp = self.cycle * self.period_ns;
+        self.last_stamp = Some(stamp);
+        let mut cmd = DriveCommand::zeroed(self.seq, stamp, self.mode, self.axes);
         cmd.flags = FLAG_ENABLE;
         cmd.value = out.command;
         let t1 = clock.now_ns();
@@ -440,8 +451,10 @@ impl<B: DriveBackend> Controller<B> {
         };
         let mut record = record;
         record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
+        // A fault names the cycle whose command it answers, as the record does.
+        let answered = self.take_feedback(&fb);
         self.cycle += 1;
-        if let Err(e) = self.take_feedback(&fb) {
+        if let Err(e) = answered {
             self.failed = Some(record);
             return Err(e);
         }
@@ -473,7 +486,12 @@ impl<B: DriveBackend> Controller<B> {
     /// Sends the disabling command: the drive goes to its safe output.
     pub fn stop(&mut self) -> Result<(), HalError> {
         self.seq += 1;
-        let cmd = DriveCommand::zeroed(self.seq, self.cycle * self.period_ns, self.mode, self.axes);
+        // After the last stamp sent, even when its cycle failed before it counted.
+        let stamp = match self.last_stamp {
+            Some(last) => (self.cycle * self.period_ns).max(last + self.period_ns),
+            None => self.cycle * self.period_ns,
+        };
+        let cmd = DriveCommand::zeroed(self.seq, stamp, self.mode, self.axes);
         self.backend.exchange(&cmd).map(|_| ())
     }
 }

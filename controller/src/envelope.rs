@@ -244,7 +244,9 @@ impl StopProfile {
             p0[i] = from.pos[i];
             v0[i] = from.vel[i];
             decel[i] = envelope.axis(i).acceleration_max;
-            duration_s = duration_s.max(v0[i].abs() / decel[i]);
+            if v0[i] != 0.0 {
+                duration_s = duration_s.max(v0[i].abs() / decel[i]);
+            }
         }
         Self {
             t0,
@@ -263,7 +265,7 @@ impl StopProfile {
         for i in 0..self.axes {
             let (p0, v0, d) = (self.p0[i], self.v0[i], self.decel[i]);
             let s = v0.signum();
-            let t_stop = v0.abs() / d;
+            let t_stop = if v0 == 0.0 { 0.0 } else { v0.abs() / d };
             if tau < t_stop {
                 r.pos[i] = p0 + v0 * tau - 0.5 * s * d * tau * tau;
                 r.vel[i] = v0 - s * d * tau;

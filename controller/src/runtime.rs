@@ -100,6 +100,12 @@ pub fn run<B: DriveBackend>(
                     }
                 }
             }
+            // A stop raised during the last cycle is not lost.
+            if estop.load(Ordering::Relaxed) {
+                return Ending::EmergencyStop {
+                    cycle: ctl.cycles(),
+                };
+            }
             Ending::Completed
         }
         Pacing::Realtime { period_ns, overrun } => {
@@ -162,6 +168,11 @@ pub fn run<B: DriveBackend>(
                         }
                     }
                 }
+            }
+            if estop.load(Ordering::Relaxed) {
+                return Ending::EmergencyStop {
+                    cycle: ctl.cycles(),
+                };
             }
             Ending::Completed
         }

@@ -67,6 +67,9 @@ pub enum DriveEvent {
     Shutdown,
 }
 
+/// Largest command stamp taken, ns.
+const MAX_STAMP_NS: u64 = 1 << 62;
+
 /// Capacity of the event ring; older events are dropped (and counted) beyond it.
 pub const EVENT_RING: usize = 16;
 
@@ -232,9 +235,12 @@ impl<D: DriveDevice> DriveServer<D> {
     /// Answers a handshake at transport time `now_ns`. See the module docs.
     pub fn on_session(&mut self, request: &SessionRequest, now_ns: u64) -> SessionReply {
         let _ = now_ns;
-        if self.state == State::Active {
+        let deactivation_failed = if self.state == State::Active {
             self.deactivate();
-        }
+            self.state == State::Faulted
+        } else {
+            false
+        };
         let mut reply = SessionReply {
             session: request.session,
             verdict: VERDICT_ACCEPTED,
@@ -243,6 +249,15 @@ impl<D: DriveDevice> DriveServer<D> {
             drive: self.identity,
             feedback: DriveFeedback::zeroed(self.axes),
         };
+        if deactivation_failed {
+            // The device did not deactivate: no new session on it.
+            self.stats.refused_sessions += 1;
+            reply.verdict = VERDICT_DEVICE_ERROR;
+            reply.feedback.fault = self.faults.bits();
+            reply.feedback.error = self.error;
+            reply.feedback.status = Status::SAFE_OUTPUT.bits();
+            return reply;
+        }
         self.last_seq = None;
         self.last_stamp = None;
         self.last_arrival = None;
@@ -303,8 +318,11 @@ impl<D: DriveDevice> DriveServer<D> {
             return fb;
         }
         let valid = command.check(self.axes, self.mode).is_ok();
+        // Stamps are ns since the controller's session began: bounded (2^62 ns is 146
+        // years) so that no sum below can overflow.
         let in_order = self.last_seq.is_none_or(|s| command.seq > s)
-            && self.last_stamp.is_none_or(|s| command.stamp_ns > s);
+            && self.last_stamp.is_none_or(|s| command.stamp_ns > s)
+            && command.stamp_ns < MAX_STAMP_NS;
         if !valid {
             self.fault(Faults::BAD_COMMAND, self.time_ns);
         } else if !in_order {
@@ -316,7 +334,7 @@ impl<D: DriveDevice> DriveServer<D> {
             Some(_) => self.period_ns,
             None => 0,
         };
-        let apply_at = (self.last_apply_ns + dt).max(self.time_ns);
+        let apply_at = self.last_apply_ns.saturating_add(dt).max(self.time_ns);
         if valid && in_order {
             self.last_seq = Some(command.seq);
             self.last_stamp = Some(command.stamp_ns);
@@ -338,7 +356,7 @@ impl<D: DriveDevice> DriveServer<D> {
                 self.deactivate();
             }
         }
-        self.read(apply_at + self.period_ns);
+        self.read(apply_at.saturating_add(self.period_ns));
         self.faults.set(Faults::LIMITED, limited);
         self.feedback(command.seq, applied)
     }
@@ -404,7 +422,10 @@ impl<D: DriveDevice> DriveServer<D> {
             self.device.safe_stop(reason, at_ns);
             self.event(DriveEvent::SafeStop { reason, at_ns });
         }
-        self.state = State::Faulted;
+        // Without a session there is nothing to fault: commands get `no session`.
+        if self.state != State::Idle {
+            self.state = State::Faulted;
+        }
     }
 
     fn device_failed(&mut self, error: DeviceError, at_ns: u64) {
@@ -436,10 +457,11 @@ impl<D: DriveDevice> DriveServer<D> {
     }
 
     fn deactivate(&mut self) {
-        self.state = State::Ready;
         self.event(DriveEvent::Deactivated);
-        if let Err(e) = self.device.deactivate() {
-            self.device_failed(e, self.time_ns);
+        match self.device.deactivate() {
+            Ok(()) => self.state = State::Ready,
+            // Still active as far as anyone knows: the safe stop, then Faulted.
+            Err(e) => self.device_failed(e, self.time_ns),
         }
     }
 
@@ -508,6 +530,7 @@ pub(crate) mod tests {
         u: f64,
         t: u64,
         pub(crate) fail_read_at: Option<u64>,
+        pub(crate) fail_deactivate: bool,
     }
 
     impl Log {
@@ -530,6 +553,12 @@ pub(crate) mod tests {
         }
         fn deactivate(&mut self) -> Result<(), DeviceError> {
             self.calls.push(Call::Deactivate);
+            if self.fail_deactivate {
+                return Err(DeviceError::new(
+                    DeviceErrorKind::Amplifier,
+                    "stage stuck on",
+                ));
+            }
             self.u = 0.0;
             Ok(())
         }
@@ -723,6 +752,66 @@ pub(crate) mod tests {
             s.pop_event(),
             Some(DriveEvent::SessionRefused { .. })
         ));
+    }
+
+    #[test]
+    fn a_failed_deactivation_safe_stops_and_refuses_the_next_session() {
+        let mut s = server(None);
+        s.device_mut().fail_deactivate = true;
+        s.on_command(&enabled(1, 0, 1.0), 0);
+        let fb = s.on_command(&DriveCommand::zeroed(2, MS, CommandMode::Torque, 1), MS);
+        assert!(fb.faults().contains(Faults::DEVICE));
+        assert_eq!(s.state(), State::Faulted);
+        assert!(
+            s.device()
+                .calls
+                .contains(&Call::SafeStop(Faults::DEVICE, MS)),
+            "{:?}",
+            s.device().calls
+        );
+        // A new session while the device is still active: refused, not wiped clean.
+        let mut s = server(None);
+        s.device_mut().fail_deactivate = true;
+        s.on_command(&enabled(1, 0, 1.0), 0);
+        let reply = s.on_session(&request(rotary(1)), MS);
+        assert_eq!(reply.verdict, VERDICT_DEVICE_ERROR);
+        assert!(reply.feedback.faults().contains(Faults::DEVICE));
+        assert_eq!(
+            reply.feedback.error.to_string(),
+            "drive: amplifier: stage stuck on"
+        );
+    }
+
+    #[test]
+    fn an_emergency_stop_holds_for_its_session_only() {
+        let mut s = server(None);
+        s.on_command(&enabled(1, 0, 1.0), 0);
+        s.emergency_stop();
+        let fb = s.on_command(&enabled(2, MS, 1.0), MS);
+        assert!(fb.faults().contains(Faults::EMERGENCY_STOP));
+        assert_eq!(fb.status(), Status::SAFE_OUTPUT);
+        let reply = s.on_session(&request(rotary(1)), 2 * MS);
+        assert_eq!(reply.feedback.fault, 0);
+        // Raised with no session: no state to fault, commands still get `no session`.
+        let mut idle = DriveServer::new(Log::default(), rotary(1), Identity::new("log", "0"), None)
+            .expect("valid");
+        idle.emergency_stop();
+        assert_eq!(idle.state(), State::Idle);
+        let fb = idle.on_command(&enabled(1, 0, 1.0), 0);
+        assert!(fb.faults().contains(Faults::NO_SESSION));
+        assert!(
+            idle.device().calls.is_empty(),
+            "an unconfigured device is not read"
+        );
+    }
+
+    #[test]
+    fn a_stamp_near_the_end_of_time_is_refused_not_wrapped() {
+        let mut s = server(None);
+        s.on_command(&enabled(1, 0, 1.0), 0);
+        let fb = s.on_command(&enabled(2, u64::MAX - 5, 1.0), MS);
+        assert!(fb.faults().contains(Faults::SEQUENCE));
+        assert!(fb.stamp_ns < 10 * MS, "time did not jump: {}", fb.stamp_ns);
     }
 
     #[test]

@@ -160,7 +160,9 @@ impl DeviceEnd {
             if stop.load(Ordering::Relaxed) {
                 break Ok(());
             }
-            if estop.load(Ordering::Relaxed) {
+            // Taken once: the stop holds for the session it hits (a new handshake clears
+            // it, as any fault), not for every session after it.
+            if estop.swap(false, Ordering::Relaxed) {
                 server.emergency_stop();
             }
             let received = match self.wait(server, settings, &mut report, &to_instant) {
@@ -168,7 +170,7 @@ impl DeviceEnd {
                 Err(e) => break Err(e),
             };
             let now_ns = monotonic_ns();
-            if estop.load(Ordering::Relaxed) {
+            if estop.swap(false, Ordering::Relaxed) {
                 // Raised while waiting: before the command is applied.
                 server.emergency_stop();
             }
