@@ -39,7 +39,7 @@ impl ServeSettings {
     pub fn new(pacing: Pacing) -> Self {
         Self {
             pacing,
-            poll: Duration::from_millis(50),
+            poll: Duration::from_millis(10),
             wake_early: Duration::from_micros(200),
             late_poll: Duration::from_micros(300),
         }
