@@ -264,6 +264,51 @@ mod failures {
     }
 
     #[test]
+    fn a_killed_run_keeps_all_but_the_last_chunk_of_its_mcap() {
+        let path = dir().join("killed.mcap");
+        let mut run = bins::Running::spawn(
+            bins::controller()
+                .args(["--mode", "realtime", "--duration-s", "60"])
+                .args([
+                    "--set",
+                    "runtime.allow_degraded=true",
+                    "--set",
+                    "runtime.watchdog_ms=0",
+                ])
+                .arg("--record")
+                .arg(&path),
+        );
+        run.wait_for_line("session agreed", std::time::Duration::from_secs(30));
+        let agreed = std::time::Instant::now();
+        std::thread::sleep(std::time::Duration::from_millis(2500));
+        let elapsed_ms = agreed.elapsed().as_millis() as u64;
+        run.signal(bins::SIGKILL);
+        let (status, _, _) = run.finish();
+        assert!(!status.success());
+        let bytes = std::fs::read(&path).expect("recording");
+        // No summary section, no end magic: a reader streams the closed chunks.
+        let stream = mcap::MessageStream::new_with_options(
+            &bytes,
+            mcap::read::Options::IgnoreEndMagic.into(),
+        )
+        .expect("an MCAP file");
+        let mut cycles = Vec::new();
+        for msg in stream {
+            let Ok(msg) = msg else { break };
+            let v: serde_json::Value = serde_json::from_slice(&msg.data).expect("whole JSON");
+            assert_eq!(v["seq"].as_u64(), Some(cycles.len() as u64 + 1), "in order");
+            cycles.push(v["cycle"].as_u64().expect("cycle"));
+        }
+        let last = *cycles.last().expect("messages were written");
+        // Chunks close every 100 ms: what is lost is the open one, plus the loop's
+        // start-up after the handshake line.
+        assert!(
+            last + 100 + 250 >= elapsed_ms,
+            "last kept cycle {last}, killed {elapsed_ms} ms after the handshake"
+        );
+    }
+
+    #[test]
     fn a_killed_run_keeps_all_but_the_last_tenth_of_a_second_of_its_csv() {
         let path = dir().join("killed.csv");
         let mut run = bins::Running::spawn(
