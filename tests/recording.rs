@@ -212,9 +212,7 @@ mod failures {
                 err.contains("error: /dev/full: recording failed:"),
                 "{mode}\n{err}"
             );
-            let json: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
-                    .expect("json");
+            let json = tdc_tests::summary_json(&summary);
             assert_eq!(json["ending"], "error", "{json}");
             assert!(
                 json["recording"]["error"]
@@ -263,9 +261,9 @@ mod failures {
         assert!(out.stdout.is_empty(), "nothing ran");
     }
 
-    #[test]
-    fn a_killed_run_keeps_all_but_the_last_chunk_of_its_mcap() {
-        let path = dir().join("killed.mcap");
+    /// Records a 60 s real-time run to `path` and kills it (SIGKILL) 2.5 s after its
+    /// handshake; returns how long after the handshake it was killed, ms.
+    fn record_and_kill(path: &std::path::Path) -> u64 {
         let mut run = bins::Running::spawn(
             bins::controller()
                 .args(["--mode", "realtime", "--duration-s", "60"])
@@ -276,7 +274,7 @@ mod failures {
                     "runtime.watchdog_ms=0",
                 ])
                 .arg("--record")
-                .arg(&path),
+                .arg(path),
         );
         run.wait_for_line("session agreed", std::time::Duration::from_secs(30));
         let agreed = std::time::Instant::now();
@@ -284,7 +282,14 @@ mod failures {
         let elapsed_ms = agreed.elapsed().as_millis() as u64;
         run.signal(bins::SIGKILL);
         let (status, _, _) = run.finish();
-        assert!(!status.success());
+        assert!(!status.success(), "killed");
+        elapsed_ms
+    }
+
+    #[test]
+    fn a_killed_run_keeps_all_but_the_last_chunk_of_its_mcap() {
+        let path = dir().join("killed.mcap");
+        let elapsed_ms = record_and_kill(&path);
         let bytes = std::fs::read(&path).expect("recording");
         // No summary section, no end magic: a reader streams the closed chunks.
         let stream = mcap::MessageStream::new_with_options(
@@ -311,25 +316,7 @@ mod failures {
     #[test]
     fn a_killed_run_keeps_all_but_the_last_tenth_of_a_second_of_its_csv() {
         let path = dir().join("killed.csv");
-        let mut run = bins::Running::spawn(
-            bins::controller()
-                .args(["--mode", "realtime", "--duration-s", "60"])
-                .args([
-                    "--set",
-                    "runtime.allow_degraded=true",
-                    "--set",
-                    "runtime.watchdog_ms=0",
-                ])
-                .arg("--record")
-                .arg(&path),
-        );
-        run.wait_for_line("session agreed", std::time::Duration::from_secs(30));
-        let agreed = std::time::Instant::now();
-        std::thread::sleep(std::time::Duration::from_millis(2500));
-        let elapsed_ms = agreed.elapsed().as_millis() as u64;
-        run.signal(bins::SIGKILL);
-        let (status, _, _) = run.finish();
-        assert!(!status.success());
+        let elapsed_ms = record_and_kill(&path);
         let text = std::fs::read_to_string(&path).expect("recording");
         let rows: Vec<&str> = text.lines().skip(1).collect();
         let last = rows.last().expect("rows were written");
@@ -392,9 +379,7 @@ mod envelope {
                 && err.contains("controlled stop, at rest, drive disabled"),
             "{err}"
         );
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
-                .expect("json");
+        let json = tdc_tests::summary_json(&summary);
         assert_eq!(json["ending"], "fault");
         let trip = &json["trip"];
         assert_eq!(trip["limit"], "following_error_max", "{json}");

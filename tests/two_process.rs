@@ -131,8 +131,7 @@ fn spawn_plant_runs_the_whole_system_and_prints_the_table() {
         ["configure", "activate", "deactivate", "shutdown"],
         "{stderr}"
     );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
+    let json = tdc_tests::summary_json(&summary);
     assert_eq!(json["backend"], "iceoryx2");
     assert_eq!(json["cycles"], 8000);
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
@@ -175,8 +174,7 @@ fn realtime_over_iceoryx2_runs_at_the_period() {
     let (status, _, stderr) = plant.finish();
     assert!(status.success(), "{status}\n{stderr}");
     assert!(stderr.contains("watchdog_trips=0"), "{stderr}");
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
+    let json = tdc_tests::summary_json(&summary);
     assert_eq!(json["backend"], "iceoryx2");
     assert!(json["timing"].is_object(), "{json}");
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
@@ -481,9 +479,7 @@ fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_an
         let out = cmd.output().expect("controller");
         let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
         assert_eq!(out.status.code(), Some(2), "{backend}: a fault\n{err}");
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
-                .expect("json");
+        let json = tdc_tests::summary_json(&summary);
         assert_eq!(json["ending"], "fault", "{json}");
         assert!(
             json["reason"]
@@ -640,8 +636,7 @@ fn a_silent_drive_ends_a_realtime_run_within_the_feedback_deadline() {
         err.contains("drive exchange failed: timeout: the drive did not answer in time"),
         "{err}"
     );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary")).expect("json");
+    let json = tdc_tests::summary_json(&summary);
     assert_eq!(json["ending"], "error", "{json}");
     // The failed cycle is recorded with how long it waited: the 5 ms deadline, not the
     // 1 s lockstep timeout (the bound is loose: this VM pauses now and then).
@@ -711,9 +706,7 @@ fn the_emergency_stop_reaches_both_ends_by_event_or_signal() {
         let (status, _, err) = ctl.finish();
         assert_eq!(status.code(), Some(2), "{how}: a fault\n{err}");
         assert!(err.contains(said), "{how}: want {said:?}\n{err}");
-        let json: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary"))
-                .expect("json");
+        let json = tdc_tests::summary_json(&summary);
         assert_eq!(json["ending"], "fault", "{how}: {json}");
         assert!(
             json["reason"]

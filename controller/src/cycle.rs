@@ -20,9 +20,6 @@ use crate::trajectory::Trajectory;
 /// A monotonic clock in ns, for timing only.
 pub use hal::Clock;
 
-/// Kept for callers that name the verdict.
-pub use hal::message::VERDICT_MISMATCH;
-
 /// No clock: every reading is zero.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct NoClock;

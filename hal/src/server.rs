@@ -442,17 +442,14 @@ impl<D: DriveDevice> DriveServer<D> {
         self.faults |= Faults::DEVICE;
     }
 
-    fn activate(&mut self) -> bool {
+    /// Active on success; on failure the device error leaves the drive faulted.
+    fn activate(&mut self) {
         match self.device.activate() {
             Ok(()) => {
                 self.state = State::Active;
                 self.event(DriveEvent::Activated);
-                true
             }
-            Err(e) => {
-                self.device_failed(e, self.time_ns);
-                false
-            }
+            Err(e) => self.device_failed(e, self.time_ns),
         }
     }
 

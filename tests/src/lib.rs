@@ -38,3 +38,10 @@ pub fn run_in_process(preset: &Preset) -> (TrackingStats, Vec<CycleRecord>) {
 pub fn max_error(name: &str, overrides: &[&str]) -> f64 {
     run_in_process(&preset(name, overrides)).0.joint[0].max_abs_error
 }
+
+/// A run's `--summary-json` file, parsed.
+pub fn summary_json(path: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: summary: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: JSON: {e}", path.display()))
+}
