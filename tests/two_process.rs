@@ -789,3 +789,331 @@ fn a_prefix_squatted_by_another_user_is_refused_naming_the_file_and_its_owner() 
     }
     assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
 }
+
+/// The pair in a private mount namespace, as docs/deployment.md deploys it: `unshare -m`
+/// with a fresh tmpfs on `/dev/shm` (iceoryx2's shared memory) and on `/tmp/iceoryx2`
+/// (its root: service and node files, and the event sockets), or with one private
+/// directory bound on both by two namespaces (the two-unit layout). They need root and
+/// util-linux (`unshare`, `nsenter`) and fail, not skip, without them: CI runs as root.
+mod private_shm {
+    use std::path::{Path, PathBuf};
+    use std::process::{Command, Output};
+
+    use super::{PATIENCE, file_prefix, tmp};
+    use tdc_tests::bins::{self, Running, SIGINT, SIGKILL, run_ok};
+    use tdc_tests::rig::{shm_files, unique_prefix};
+
+    /// iceoryx2 0.10's root directory on Linux (`ICEORYX2_ROOT_PATH`); the shared memory
+    /// goes to `/dev/shm`.
+    const ICEORYX2_ROOT: &str = "/tmp/iceoryx2";
+
+    /// A fresh tmpfs on `/dev/shm` and on iceoryx2's root, then the program. (`mkdir -p`
+    /// makes the mount point on the host if it is missing, as iceoryx2 itself would.)
+    const PRIVATE_TMPFS: &str = "set -e
+mount -t tmpfs -o mode=1777,nosuid,nodev,noexec,size=64m tdc-private-shm /dev/shm
+mkdir -p /tmp/iceoryx2
+mount -t tmpfs -o mode=0750,nosuid,nodev,size=16m tdc-private-iceoryx2 /tmp/iceoryx2
+exec \"$@\"";
+
+    /// `$TDC_PRIVATE/shm` bound on `/dev/shm` and `$TDC_PRIVATE/iceoryx2` on iceoryx2's
+    /// root, then the program: namespaces made so share these two directories only.
+    const SHARED_DIRECTORY: &str = "set -e
+mount --bind \"$TDC_PRIVATE/shm\" /dev/shm
+mkdir -p /tmp/iceoryx2
+mount --bind \"$TDC_PRIVATE/iceoryx2\" /tmp/iceoryx2
+exec \"$@\"";
+
+    /// A new mount namespace and nothing mounted in it.
+    const NO_MOUNTS: &str = "exec \"$@\"";
+
+    /// `program` in a new mount namespace (propagation private: nothing mounted inside
+    /// reaches the host) prepared by `script`. `unshare` and `sh` exec, so the child's
+    /// pid is the program's.
+    fn in_namespace(script: &str, program: &Path) -> Command {
+        let mut c = Command::new("unshare");
+        c.args([
+            "--mount",
+            "--propagation",
+            "private",
+            "sh",
+            "-c",
+            script,
+            "sh",
+        ])
+        .arg(program)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1");
+        c
+    }
+
+    /// Fails with what is missing where a private mount namespace cannot be made.
+    fn require_namespaces() {
+        let probe = Command::new("unshare")
+            .args(["--mount", "--propagation", "private"])
+            .args(["mount", "-t", "tmpfs", "tdc-probe", "/dev/shm"])
+            .output();
+        let why = match &probe {
+            Ok(o) if o.status.success() => None,
+            Ok(o) => Some(format!(
+                "{}: {}",
+                o.status,
+                String::from_utf8_lossy(&o.stderr)
+            )),
+            Err(e) => Some(e.to_string()),
+        };
+        assert!(
+            why.is_none(),
+            "this test needs root (CAP_SYS_ADMIN) and util-linux's unshare to mount a tmpfs \
+             in a private mount namespace: `unshare --mount mount -t tmpfs tdc-probe /dev/shm` \
+             failed: {}",
+            why.unwrap_or_default()
+        );
+        let nsenter = Command::new("nsenter").arg("--version").output();
+        assert!(
+            nsenter.as_ref().is_ok_and(|o| o.status.success()),
+            "this test needs util-linux's nsenter: {nsenter:?}"
+        );
+        // The mounts above cover iceoryx2's root only if it is where they say.
+        assert_eq!(
+            iceoryx2::config::Config::default()
+                .global
+                .root_path()
+                .as_str(),
+            format!("{ICEORYX2_ROOT}/")
+        );
+    }
+
+    /// Names under `dir` (recursively) that contain `needle`.
+    fn walk(dir: &Path, needle: &str, found: &mut Vec<String>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            if e.file_name().to_string_lossy().contains(needle) {
+                found.push(path.display().to_string());
+            }
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&path, needle, found);
+            }
+        }
+    }
+
+    /// iceoryx2's files containing `needle` as process `pid` sees them: `/proc/PID/root`
+    /// is that process's view of the file system, its mount namespace included.
+    fn files_seen_by(pid: i32, needle: &str) -> Vec<String> {
+        let root = PathBuf::from(format!("/proc/{pid}/root"));
+        let mut found = Vec::new();
+        walk(&root.join("dev/shm"), needle, &mut found);
+        walk(&root.join(&ICEORYX2_ROOT[1..]), needle, &mut found);
+        found
+    }
+
+    fn mount_namespace(pid: &str) -> PathBuf {
+        std::fs::read_link(format!("/proc/{pid}/ns/mnt")).expect("mount namespace")
+    }
+
+    fn stderr(out: &Output) -> String {
+        bins::plain(&String::from_utf8_lossy(&out.stderr))
+    }
+
+    /// A controller on the host on `prefix`: it must not find the drive, and fail within
+    /// its start-up timeout with the no-drive error.
+    fn a_host_controller_finds_no_drive(prefix: &str) {
+        let out = bins::controller()
+            .args(["--backend", "iceoryx2", "--service-prefix", prefix])
+            .args(["--duration-s", "2", "--startup-timeout-s", "2"])
+            .output()
+            .expect("host controller");
+        let err = stderr(&out);
+        assert_eq!(
+            out.status.code(),
+            Some(1),
+            "a controller outside the namespace must not reach the drive\n{err}"
+        );
+        assert!(
+            err.contains(&format!(
+                "no drive answered on service prefix {prefix} within 2 s"
+            )),
+            "{err}"
+        );
+        assert!(out.stdout.is_empty(), "no run, no table");
+    }
+
+    /// A plant-sim serving `prefix` in a namespace made by `script`.
+    fn drive_in_namespace(script: &str, prefix: &str, env: Option<&Path>) -> Running {
+        let mut cmd = in_namespace(script, &bins::bin("plant-sim"));
+        cmd.args(["--service-prefix", prefix]);
+        if let Some(dir) = env {
+            cmd.env("TDC_PRIVATE", dir);
+        }
+        let mut plant = Running::spawn(&mut cmd);
+        plant.wait_for_line("serving", PATIENCE);
+        plant
+    }
+
+    #[test]
+    fn a_pair_in_a_private_namespace_runs_to_completion_and_the_host_never_sees_its_files() {
+        require_namespaces();
+        let prefix = unique_prefix("private-run");
+        let needle = file_prefix(&prefix);
+        let summary = tmp("private-run.json");
+        // Real time for its wall-clock length (3 s: the files are looked at while the pair
+        // runs); deadlines generous for a loaded test machine, no SCHED_FIFO.
+        let mut ctl = Running::spawn(
+            in_namespace(PRIVATE_TMPFS, &bins::bin("controller"))
+                .args(["--backend", "iceoryx2", "--spawn-plant"])
+                .args(["--service-prefix", &prefix])
+                .args(["--mode", "realtime", "--duration-s", "3"])
+                .args(["--set", "runtime.priority=0"])
+                .args(["--set", "runtime.allow_degraded=true"])
+                .args(["--set", "runtime.feedback_deadline_ms=1000"])
+                .args(["--set", "runtime.watchdog_ms=5000"])
+                .arg("--summary-json")
+                .arg(&summary),
+        );
+        ctl.wait_for_line("session agreed", PATIENCE);
+        assert_ne!(
+            mount_namespace(&ctl.pid().to_string()),
+            mount_namespace("self")
+        );
+        // While it runs: the pair's files are in its namespace, none on the host.
+        assert!(
+            !files_seen_by(ctl.pid(), &needle).is_empty(),
+            "the controller's namespace holds the pair's files"
+        );
+        assert_eq!(shm_files(&needle), Vec::<String>::new(), "during the run");
+        let (status, _, err) = ctl.finish();
+        assert!(status.success(), "{status}\n{err}");
+        assert!(err.contains("plant-sim stopped"), "{err}");
+        let json = tdc_tests::summary_json(&summary);
+        assert_eq!(json["ending"], "completed", "{json}");
+        assert_eq!(json["backend"], "iceoryx2", "{json}");
+        assert_eq!(json["cycles"], 3000, "{json}");
+        assert_eq!(shm_files(&needle), Vec::<String>::new(), "after the run");
+    }
+
+    #[test]
+    fn a_drive_in_a_private_namespace_is_out_of_reach_of_the_host() {
+        require_namespaces();
+        let prefix = unique_prefix("private-drive");
+        let needle = file_prefix(&prefix);
+        let plant = drive_in_namespace(PRIVATE_TMPFS, &prefix, None);
+        assert!(
+            !files_seen_by(plant.pid(), &needle).is_empty(),
+            "the drive's files are in its namespace"
+        );
+        assert_eq!(shm_files(&needle), Vec::<String>::new(), "while it serves");
+        // A controller that joins the drive's mount namespace (as a second unit would
+        // join it) runs against it: the drive serves the prefix.
+        let out = Command::new("nsenter")
+            .args(["--target", &plant.pid().to_string(), "--mount", "--"])
+            .arg(bins::bin("controller"))
+            .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
+            .args(["--duration-s", "2"])
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .output()
+            .expect("nsenter");
+        assert!(out.status.success(), "{}\n{}", out.status, stderr(&out));
+        assert!(stderr(&out).contains("session agreed"), "{}", stderr(&out));
+        // The same prefix from the host: no drive, and an e-stop that reaches nobody.
+        a_host_controller_finds_no_drive(&prefix);
+        let out = run_ok(bins::controller().args(["--estop", "--service-prefix", &prefix]));
+        assert!(stderr(&out).contains("watchers=0"), "{}", stderr(&out));
+        assert_eq!(shm_files(&needle), Vec::<String>::new(), "while it serves");
+        // Killed, the drive removes nothing; its files go with the namespace's tmpfs.
+        plant.signal(SIGKILL);
+        let (_, _, err) = plant.finish();
+        assert!(!err.contains("emergency stop"), "{err}");
+        assert!(err.contains("session accepted"), "{err}");
+        assert_eq!(shm_files(&needle), Vec::<String>::new(), "after kill -9");
+    }
+
+    /// Removes the shared directory however the test ends.
+    struct Scratch(PathBuf);
+
+    impl Drop for Scratch {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    #[test]
+    fn two_namespaces_sharing_one_private_directory_make_a_pair_the_host_cannot_see() {
+        use std::os::unix::fs::PermissionsExt as _;
+        require_namespaces();
+        let prefix = unique_prefix("private-two");
+        let needle = file_prefix(&prefix);
+        let dir = Scratch(tmp(&format!("private-{prefix}")));
+        for sub in ["shm", "iceoryx2"] {
+            std::fs::create_dir_all(dir.0.join(sub)).expect("private directory");
+        }
+        std::fs::set_permissions(&dir.0, std::fs::Permissions::from_mode(0o700)).expect("0700");
+        let in_shared = || {
+            let mut found = Vec::new();
+            walk(&dir.0, &needle, &mut found);
+            found
+        };
+        let plant = drive_in_namespace(SHARED_DIRECTORY, &prefix, Some(&dir.0));
+        assert!(
+            !in_shared().is_empty(),
+            "the drive's files are in the directory"
+        );
+        assert_eq!(shm_files(&needle), Vec::<String>::new(), "while it serves");
+        a_host_controller_finds_no_drive(&prefix);
+        // A controller in another namespace bound on the same directory runs against it.
+        let mut cmd = in_namespace(SHARED_DIRECTORY, &bins::bin("controller"));
+        cmd.env("TDC_PRIVATE", &dir.0)
+            .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
+            .args(["--duration-s", "2"]);
+        let out = run_ok(&mut cmd);
+        assert!(stderr(&out).contains("session agreed"), "{}", stderr(&out));
+        assert_ne!(
+            mount_namespace(&plant.pid().to_string()),
+            mount_namespace("self")
+        );
+        plant.signal(SIGINT);
+        let (status, _, err) = plant.finish();
+        assert!(status.success(), "{status}\n{err}");
+        assert!(err.contains("sessions=1"), "{err}");
+        assert_eq!(
+            in_shared(),
+            Vec::<String>::new(),
+            "a stopped pair leaves nothing"
+        );
+        assert_eq!(shm_files(&needle), Vec::<String>::new(), "after");
+    }
+
+    #[test]
+    fn a_mount_namespace_without_its_own_dev_shm_isolates_nothing() {
+        // The control for the tests above: the same drive in a new mount namespace with
+        // nothing mounted in it (so also with systemd's PrivateDevices=, which binds the
+        // host's /dev/shm into its /dev) is seen and served from the host.
+        require_namespaces();
+        let prefix = unique_prefix("private-none");
+        let needle = file_prefix(&prefix);
+        let plant = drive_in_namespace(NO_MOUNTS, &prefix, None);
+        assert_ne!(
+            mount_namespace(&plant.pid().to_string()),
+            mount_namespace("self")
+        );
+        assert!(
+            !shm_files(&needle).is_empty(),
+            "the host sees the drive's files"
+        );
+        let out = run_ok(bins::controller().args([
+            "--backend",
+            "iceoryx2",
+            "--service-prefix",
+            &prefix,
+            "--duration-s",
+            "2",
+        ]));
+        assert!(stderr(&out).contains("session agreed"), "{}", stderr(&out));
+        plant.signal(SIGINT);
+        let (status, _, err) = plant.finish();
+        assert!(status.success(), "{status}\n{err}");
+        assert_eq!(shm_files(&needle), Vec::<String>::new());
+    }
+}
