@@ -41,6 +41,9 @@ from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 TOPIC = "/tdc/cycle"
+# The supervisor's transitions, on their own channel (checked as JSON, not counted).
+EVENTS = "/tdc/supervisor"
+STATES = {"disabled", "enabling", "enabled", "stopping", "faulted"}
 FLUSH_S = 0.100  # controller/src/recorder.rs FLUSH_EVERY
 STARTUP_SLACK_S = 0.250  # as tests/recording.rs
 HANDSHAKE_TIMEOUT_S = 30.0
@@ -143,6 +146,14 @@ def read_mcap(path: str):
                     channels[r.id] = r
                 elif isinstance(r, Message):
                     channel = channels.get(r.channel_id)
+                    if channel is not None and channel.topic == EVENTS and channel.message_encoding == "json":
+                        try:
+                            event = json.loads(r.data)
+                        except ValueError as e:
+                            raise Failure(f"{path}: a supervisor transition is not JSON: {e}")
+                        if event.get("to") not in STATES:
+                            raise Failure(f"{path}: a transition to an unknown state: {event}")
+                        continue
                     if channel is None or channel.topic != TOPIC or channel.message_encoding != "json":
                         raise Failure(f"{path}: message on channel {r.channel_id}, not a JSON {TOPIC}")
                     try:
@@ -163,13 +174,20 @@ def read_csv(path: str):
     header = lines[0].split(",")
     if header[:3] != ["seq", "cycle", "t_s"]:
         raise Failure(f"{path}: unexpected header {header[:3]}")
+    if header[-1] != "state":
+        raise Failure(f"{path}: the last column is {header[-1]!r}, not state")
     rows = []
     for n, line in enumerate(lines[1:], start=2):
+        # The supervisor's transitions are comment lines where they happened.
+        if line.startswith("# transition "):
+            continue
         fields = line.split(",")
         try:
             if len(fields) != len(header):
                 raise ValueError(f"{len(fields)} fields, header has {len(header)}")
-            [float(x) for x in fields]
+            [float(x) for x in fields[:-1]]
+            if fields[-1] not in STATES:
+                raise ValueError(f"state {fields[-1]!r}")
             rows.append((int(fields[0]), float(fields[2])))
         except ValueError as e:
             raise Failure(f"{path}: line {n} is not a whole row ({e}): {line!r}")

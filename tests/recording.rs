@@ -21,6 +21,7 @@ fn csv_seqs(path: &Path) -> Vec<u64> {
     let mut lines = text.lines();
     assert!(lines.next().expect("header").starts_with("seq,cycle,t_s,"));
     lines
+        .filter(|l| !l.starts_with('#'))
         .map(|l| {
             l.split(',')
                 .next()
@@ -139,8 +140,14 @@ fn an_mcap_recording_reads_back_with_the_same_numbers_as_the_csv() {
     let bytes = std::fs::read(&mcap_path).expect("mcap");
     let mut seqs = Vec::new();
     let mut errors = Vec::new();
+    let mut transitions = Vec::new();
     for msg in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
         let msg = msg.expect("a valid message");
+        if msg.channel.topic == "/tdc/supervisor" {
+            let v: serde_json::Value = serde_json::from_slice(&msg.data).expect("JSON");
+            transitions.push(format!("{} -> {}", v["from"], v["to"]));
+            continue;
+        }
         assert_eq!(msg.channel.topic, "/tdc/cycle");
         assert_eq!(msg.channel.message_encoding, "json");
         let v: serde_json::Value = serde_json::from_slice(&msg.data).expect("JSON");
@@ -149,6 +156,15 @@ fn an_mcap_recording_reads_back_with_the_same_numbers_as_the_csv() {
     }
     assert_eq!(seqs.len() as u64, cycles);
     assert_eq!(gaps(&seqs, cycles), (0, 0));
+    // The supervisor's transitions are on their own channel, in order.
+    assert_eq!(
+        transitions,
+        [
+            r#""disabled" -> "enabling""#,
+            r#""enabling" -> "enabled""#,
+            r#""enabled" -> "disabled""#
+        ]
+    );
     // The CSV of the same (deterministic) run has the same errors, bit for bit.
     let text = std::fs::read_to_string(&csv).expect("csv");
     let header: Vec<&str> = text.lines().next().expect("header").split(',').collect();
@@ -159,6 +175,7 @@ fn an_mcap_recording_reads_back_with_the_same_numbers_as_the_csv() {
     let csv_errors: Vec<f64> = text
         .lines()
         .skip(1)
+        .filter(|l| !l.starts_with('#'))
         .map(|l| l.split(',').nth(col).expect("field").parse().expect("f64"))
         .collect();
     assert_eq!(csv_errors.len(), errors.len());
@@ -298,13 +315,22 @@ mod failures {
         )
         .expect("an MCAP file");
         let mut cycles = Vec::new();
+        let mut transitions = 0;
         for msg in stream {
             let Ok(msg) = msg else { break };
             let v: serde_json::Value = serde_json::from_slice(&msg.data).expect("whole JSON");
+            if msg.channel.topic == "/tdc/supervisor" {
+                transitions += 1;
+                continue;
+            }
             assert_eq!(v["seq"].as_u64(), Some(cycles.len() as u64 + 1), "in order");
             cycles.push(v["cycle"].as_u64().expect("cycle"));
         }
         let last = *cycles.last().expect("messages were written");
+        assert_eq!(
+            transitions, 2,
+            "disabled -> enabling -> enabled, then killed"
+        );
         // Chunks close every 100 ms: what is lost is the open one, plus the loop's
         // start-up after the handshake line.
         assert!(
@@ -318,7 +344,11 @@ mod failures {
         let path = dir().join("killed.csv");
         let elapsed_ms = record_and_kill(&path);
         let text = std::fs::read_to_string(&path).expect("recording");
-        let rows: Vec<&str> = text.lines().skip(1).collect();
+        let rows: Vec<&str> = text
+            .lines()
+            .skip(1)
+            .filter(|l| !l.starts_with('#'))
+            .collect();
         let last = rows.last().expect("rows were written");
         // Every row is whole and in order: 1, 2, 3… up to the last one written.
         let seqs: Vec<u64> = rows
@@ -395,6 +425,7 @@ mod envelope {
         let rows: Vec<(u64, f64)> = text
             .lines()
             .skip(1)
+            .filter(|l| !l.starts_with('#'))
             .map(|l| {
                 let f: Vec<&str> = l.split(',').collect();
                 (f[1].parse().expect("cycle"), f[3].parse().expect("ref"))

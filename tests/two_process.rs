@@ -449,73 +449,6 @@ fn a_drive_whose_configuration_differs_is_refused_naming_the_field_and_both_valu
 }
 
 #[test]
-fn an_injected_read_failure_stops_the_controller_within_one_cycle_naming_axis_and_reason() {
-    let inject = [
-        "--set",
-        "plant.inject.read_fail_axis=1",
-        "--set",
-        "plant.inject.read_fail_at_s=2.0",
-    ];
-    for backend in ["in-process", "iceoryx2"] {
-        let prefix = unique_prefix(&format!("inject-{backend}"));
-        let record = tmp(&format!("inject-{backend}.csv"));
-        let mut cmd = bins::controller();
-        cmd.args([
-            "--preset",
-            "faraman-at2",
-            "--backend",
-            backend,
-            "--service-prefix",
-            &prefix,
-        ])
-        .args(inject)
-        .arg("--record")
-        .arg(&record);
-        if backend == "iceoryx2" {
-            cmd.arg("--spawn-plant");
-        }
-        let summary = tmp(&format!("inject-{backend}.json"));
-        cmd.arg("--summary-json").arg(&summary);
-        let out = cmd.output().expect("controller");
-        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
-        assert_eq!(out.status.code(), Some(2), "{backend}: a fault\n{err}");
-        let json = tdc_tests::summary_json(&summary);
-        assert_eq!(json["ending"], "fault", "{json}");
-        assert!(
-            json["reason"]
-                .as_str()
-                .is_some_and(|r| r.contains("axis 1: encoder: injected read failure")),
-            "{json}"
-        );
-        // The read latched at t = 2.000 s answers the command of cycle 1999.
-        assert!(
-            err.contains(
-                "error: cycle 1999: drive fault: device (axis 1: encoder: injected read failure)"
-            ),
-            "{backend}\n{err}"
-        );
-        let text = std::fs::read_to_string(&record).expect("recording");
-        let last = text.lines().last().expect("rows");
-        assert!(last.starts_with("2000,1999,1.999"), "{backend}: {last}");
-        if backend == "iceoryx2" {
-            // The drive: error, then the safe output, and nothing more until shutdown.
-            assert_eq!(
-                hooks(&err),
-                [
-                    "configure",
-                    "activate",
-                    "error: axis 1: encoder: injected read failure",
-                    "safe stop (device)",
-                    "shutdown"
-                ],
-                "{err}"
-            );
-        }
-        assert_eq!(shm_files(&file_prefix(&prefix)), Vec::<String>::new());
-    }
-}
-
-#[test]
 fn a_stalled_controller_trips_the_drive_watchdog_into_its_safe_output() {
     let prefix = unique_prefix("stalled");
     let mut plant = Running::spawn(bins::plant_sim().args([
@@ -646,7 +579,7 @@ fn a_silent_drive_ends_a_realtime_run_within_the_feedback_deadline() {
         .iter()
         .position(|h| *h == "exchange_ns")
         .expect("exchange_ns column");
-    let last = text.lines().last().expect("rows");
+    let last = text.lines().rfind(|l| !l.starts_with('#')).expect("rows");
     let waited: u64 = last
         .split(',')
         .nth(col)

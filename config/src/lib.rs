@@ -176,6 +176,10 @@ pub struct AxisEnvelope {
     /// TDC's command steps where friction reverses and with sensor noise; set it to
     /// what a drive tolerates).
     pub command_slew_per_s: f64,
+    /// Largest change of the measured position from one cycle to the next; a larger
+    /// one is an encoder jump. Default: twice `velocity_max` over a period plus 16
+    /// encoder counts.
+    pub feedback_step_max: f64,
 }
 
 impl AxisEnvelope {
@@ -187,6 +191,7 @@ impl AxisEnvelope {
         acceleration_max: f64::INFINITY,
         following_error_max: f64::INFINITY,
         command_slew_per_s: f64::INFINITY,
+        feedback_step_max: f64::INFINITY,
     };
 }
 
@@ -311,15 +316,105 @@ pub struct PlantParams {
     pub noise_counts: f64,
     pub initial_position: [f64; MAX_AXES],
     pub friction: [FrictionParams; MAX_AXES],
-    pub inject: Option<Injection>,
+    /// Faults the simulated drive injects on a schedule (`[[plant.fault]]`).
+    pub faults: FaultSchedule,
 }
 
-/// A device error the simulated drive injects: the encoder read of `axis` fails from
-/// simulated time `at_s` on.
+/// Most faults one preset schedules.
+pub const MAX_FAULTS: usize = 8;
+
+/// What an injected fault does. Device faults act in the simulated drive's device;
+/// transport faults in its serve loop (what goes on the wire).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Injection {
-    pub read_fail_axis: usize,
-    pub read_fail_at_s: f64,
+pub enum FaultKind {
+    /// From `at` on, the axis' counts are off by `counts` (a slipped encoder).
+    EncoderJump { counts: i64 },
+    /// For `duration`, the axis' counts stay what they were at `at`.
+    EncoderFrozen,
+    /// For `duration`, extra Gaussian noise of this standard deviation, counts.
+    NoiseBurst { counts: f64 },
+    /// For `duration`, this much is added to the axis' applied command (an external
+    /// disturbance; the feedback does not report it).
+    TorqueStep { value: f64 },
+    /// From `at` on, the axis' encoder read fails (a device error).
+    DeviceError,
+    /// For `duration`, commands are taken but not answered.
+    FeedbackDropped,
+    /// For `duration`, every answer leaves this much late, ns.
+    FeedbackDelayed { delay_ns: u64 },
+    /// At `at`, the drive process kills itself (SIGKILL).
+    Kill,
+}
+
+impl FaultKind {
+    /// The preset's name of the kind.
+    pub const fn name(&self) -> &'static str {
+        match self {
+            Self::EncoderJump { .. } => "encoder_jump",
+            Self::EncoderFrozen => "encoder_frozen",
+            Self::NoiseBurst { .. } => "noise_burst",
+            Self::TorqueStep { .. } => "torque_step",
+            Self::DeviceError => "device_error",
+            Self::FeedbackDropped => "feedback_dropped",
+            Self::FeedbackDelayed { .. } => "feedback_delayed",
+            Self::Kill => "kill",
+        }
+    }
+
+    /// Whether the serve loop (not the device) applies it.
+    pub const fn is_transport(&self) -> bool {
+        matches!(
+            self,
+            Self::FeedbackDropped | Self::FeedbackDelayed { .. } | Self::Kill
+        )
+    }
+}
+
+/// One scheduled fault, on the drive's clock (the command stamps, ns).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScheduledFault {
+    pub kind: FaultKind,
+    pub axis: usize,
+    pub at_ns: u64,
+    /// For the kinds that last; `u64::MAX` for those that stay (jump, device error).
+    pub duration_ns: u64,
+}
+
+impl ScheduledFault {
+    /// Whether drive time `t_ns` lies in the fault's window.
+    pub fn active(&self, t_ns: u64) -> bool {
+        t_ns >= self.at_ns && t_ns - self.at_ns < self.duration_ns
+    }
+}
+
+/// The faults of a preset, in the order given. `Copy`, fixed size.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FaultSchedule {
+    faults: [Option<ScheduledFault>; MAX_FAULTS],
+}
+
+impl FaultSchedule {
+    pub const NONE: Self = Self {
+        faults: [None; MAX_FAULTS],
+    };
+
+    pub(crate) fn push(&mut self, fault: ScheduledFault) -> bool {
+        match self.faults.iter_mut().find(|f| f.is_none()) {
+            Some(slot) => {
+                *slot = Some(fault);
+                true
+            }
+            None => false,
+        }
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &ScheduledFault> {
+        self.faults.iter().flatten()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.faults[0].is_none()
+    }
 }
 
 /// A validated preset: everything a run needs, `Copy`, no heap.

@@ -100,6 +100,9 @@ pub struct RawJointGains {
     pub following_error_max: Option<f64>,
     /// Largest change of the command, command unit per s.
     pub command_slew_per_s: Option<f64>,
+    /// Largest change of the measured position in one period, rad or m (more is an
+    /// encoder jump).
+    pub feedback_step_max: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]
@@ -135,18 +138,33 @@ pub struct RawPlant {
     pub jtm10: Option<RawJtm10>,
     pub rrr_arm: Option<RawRrrArm>,
     pub friction: Vec<RawFriction>,
-    /// Faults the simulated drive injects (tests and drills); none by default.
-    pub inject: Option<RawInject>,
+    /// Faults the simulated drive injects on a schedule (tests and drills); none by
+    /// default.
+    #[serde(default)]
+    pub fault: Vec<RawFault>,
 }
 
-/// `[plant.inject]`: a device error the simulated drive reports, for fault drills.
+/// `[[plant.fault]]`: one fault the simulated drive injects, at a drive time or cycle.
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
-pub struct RawInject {
-    /// The axis whose encoder read fails.
-    pub read_fail_axis: usize,
-    /// From this simulated time on, s.
-    pub read_fail_at_s: f64,
+pub struct RawFault {
+    /// "encoder_jump", "encoder_frozen", "noise_burst", "torque_step", "device_error",
+    /// "feedback_dropped", "feedback_delayed" or "kill".
+    pub kind: String,
+    /// The axis it hits (device faults), default 0.
+    #[serde(default)]
+    pub axis: usize,
+    /// When, s of drive time; or `at_cycle`, in control periods. Exactly one.
+    pub at_s: Option<f64>,
+    pub at_cycle: Option<u64>,
+    /// How long, s (frozen, noise burst, torque step, dropped, delayed).
+    pub duration_s: Option<f64>,
+    /// Counts: the jump (encoder_jump) or the noise's standard deviation (noise_burst).
+    pub counts: Option<f64>,
+    /// The disturbance, command unit (torque_step).
+    pub value: Option<f64>,
+    /// How late each answer leaves, ms (feedback_delayed).
+    pub delay_ms: Option<f64>,
 }
 
 /// The 3-DOF spatial arm (model "rrr-arm"): three geared revolute joints.

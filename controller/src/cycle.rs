@@ -10,11 +10,12 @@ use config::{AxisKind, Preset};
 use hal::message::{FLAG_ENABLE, VERDICT_ACCEPTED, VERDICT_DEVICE_ERROR, WireDeviceError};
 use hal::{
     CommandMode, DriveBackend, DriveCommand, DriveFeedback, EncoderDecoder, Faults, HalError,
-    Identity, MAX_AXES, SessionRequest,
+    Identity, MAX_AXES, SessionRequest, Status,
 };
 
-use crate::envelope::{Envelope, Reaction, StopProfile, Trip};
+use crate::envelope::{Envelope, Reaction, StallMonitor, StopProfile, Trip};
 use crate::law::{LawOutput, Reference, TdcLaw};
+use crate::supervisor::{Cause, State, Supervisor, Transition};
 use crate::trajectory::Trajectory;
 
 /// A monotonic clock in ns, for timing only.
@@ -59,6 +60,8 @@ pub struct CycleRecord {
     pub command: [f64; MAX_AXES],
     pub eps_hat: [f64; MAX_AXES],
     pub timing: CycleTiming,
+    /// The supervisor's state at the end of the cycle.
+    pub state: State,
 }
 
 /// Why a run stopped early. `Copy`: made on the real-time path.
@@ -82,6 +85,13 @@ pub enum RunError {
         /// Always [`Reaction::ControlledStop`].
         reaction: Reaction,
     },
+    /// The drive answered the enabling command without reporting itself enabled.
+    #[error("cycle {cycle}: the drive did not enable on the enabling command")]
+    NotEnabled { cycle: u64 },
+    /// A cycle was asked for while the supervisor does not command the drive (a latched
+    /// fault, or after a clean stop): reset and enable first.
+    #[error("cycle {cycle}: the supervisor is {}: not commanding", state.name())]
+    NotCommanding { cycle: u64, state: State },
 }
 
 fn device_detail(error: &WireDeviceError) -> String {
@@ -206,6 +216,12 @@ pub struct Controller<B> {
     last_reference_t: f64,
     /// The command sent last.
     last_command: [f64; MAX_AXES],
+    /// The positions measured before the latest, and the periods between the two.
+    previous: Option<([f64; MAX_AXES], u64)>,
+    /// The period index the latest positions were measured at.
+    measured_at: u64,
+    supervisor: Supervisor,
+    stall: StallMonitor,
     /// The stamp of the command sent last.
     last_stamp: Option<u64>,
 }
@@ -282,9 +298,11 @@ impl<B: DriveBackend> Controller<B> {
     fn new(preset: &Preset, backend: B, drive: Identity) -> Self {
         let axes = preset.axes();
         let mut limit = [0.0; MAX_AXES];
+        let mut resolution = [0.0; MAX_AXES];
         let mut decoder = [EncoderDecoder::new(hal::EncoderSpec::linear(1.0)); MAX_AXES];
         for i in 0..axes {
             limit[i] = preset.drive.axis[i].command_limit;
+            resolution[i] = preset.drive.axis[i].encoder.resolution();
             decoder[i] = EncoderDecoder::new(preset.drive.axis[i].encoder);
         }
         Self {
@@ -312,6 +330,10 @@ impl<B: DriveBackend> Controller<B> {
             last_reference_t: -preset.controller.period_s,
             last_command: [0.0; MAX_AXES],
             last_stamp: None,
+            previous: None,
+            measured_at: 0,
+            supervisor: Supervisor::new(),
+            stall: StallMonitor::new(limit, resolution, axes, preset.controller.period_s),
         }
     }
 
@@ -343,19 +365,83 @@ impl<B: DriveBackend> Controller<B> {
         &self.position
     }
 
-    fn take_feedback(&mut self, fb: &DriveFeedback) -> Result<(), RunError> {
+    /// The answer to the command of period `self.cycle`: θ(k+1), the drive's faults
+    /// and, while enabling, whether it enabled.
+    fn take_feedback(&mut self, fb: &DriveFeedback, t: f64) -> Result<(), RunError> {
+        let at = self.cycle + 1;
+        self.previous = Some((self.position, at.saturating_sub(self.measured_at)));
+        self.measured_at = at;
         for i in 0..self.axes {
             self.position[i] = self.decoder[i].decode(fb.counts[i]);
         }
         let faults = fb.faults().stopping();
         if !faults.is_empty() {
+            self.supervisor.fault(
+                Cause::DriveFault {
+                    faults,
+                    error: fb.error,
+                },
+                self.cycle,
+                t,
+            );
             return Err(RunError::DriveFault {
                 cycle: self.cycle,
                 faults,
                 error: fb.error,
             });
         }
+        self.supervisor
+            .answered(fb.status().contains(Status::ENABLED), self.cycle, t);
+        if self.supervisor.state() == State::Faulted {
+            return Err(RunError::NotEnabled { cycle: self.cycle });
+        }
         Ok(())
+    }
+
+    /// The supervisor (state, latched fault, transitions).
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.supervisor
+    }
+
+    /// The next transition not yet handed to the recorder.
+    pub fn pop_transition(&mut self) -> Option<Transition> {
+        self.supervisor.pop_new()
+    }
+
+    /// The time of the current period, s.
+    fn now_s(&self) -> f64 {
+        self.cycle as f64 * self.period_s
+    }
+
+    /// A stop was asked for (Ctrl-C, SIGTERM, the end of a service's motion): a
+    /// controlled stop from the last reference, then the drive disabled and the
+    /// supervisor `Disabled`. Nothing happens if no motion is under way.
+    pub fn request_stop(&mut self) {
+        if matches!(self.supervisor.state(), State::Enabling | State::Enabled) {
+            let stop =
+                StopProfile::new(&self.last_reference, self.last_reference_t, &self.envelope);
+            self.stop = Some(stop);
+            self.supervisor
+                .stopping(Cause::StopRequest, self.cycle, self.now_s());
+        }
+    }
+
+    /// The run ends for a reason the loop found (completion, the e-stop, an overrun, the
+    /// recording): the supervisor's last transition. The caller sends the disabling
+    /// command ([`stop`](Self::stop)).
+    pub fn conclude(&mut self, cause: Cause) {
+        let t = self.now_s();
+        match cause {
+            Cause::Completed => self.supervisor.disabled(cause, self.cycle, t),
+            _ => self.supervisor.fault(cause, self.cycle, t),
+        }
+    }
+
+    /// Clears a latched fault (the drive is disabled: its safe output holds). Motion
+    /// needs a new session with the drive, whose faults latch until then.
+    pub fn reset(&mut self) -> Result<(), crate::supervisor::Refused> {
+        let t = self.now_s();
+        self.supervisor.reset(self.cycle, t)
     }
 
     /// One full cycle: the law at t = k·L on θ(k), then the exchange that applies the
@@ -370,14 +456,31 @@ impl<B: DriveBackend> Controller<B> {
     pub fn cycle<C: Clock>(&mut self, clock: &C) -> Result<CycleRecord, RunError> {
         let t0 = clock.now_ns();
         let t = self.cycle as f64 * self.period_s;
+        match self.supervisor.state() {
+            // The first cycle of a session enables the drive; nothing else does.
+            State::Disabled if self.seq == 0 => {
+                let _ = self.supervisor.enable(self.cycle, t);
+            }
+            State::Enabling | State::Enabled | State::Stopping => {}
+            state => {
+                return Err(RunError::NotCommanding {
+                    cycle: self.cycle,
+                    state,
+                });
+            }
+        }
         let mut reference = match &self.stop {
             Some(stop) => stop.at(t),
             None => self.trajectory.at(t),
         };
-        if let Err(trip) =
-            self.envelope
-                .check_inputs(&reference, &self.position, self.stop.is_some(), self.cycle)
-        {
+        let previous = self.previous.as_ref().map(|(p, n)| (p, *n));
+        if let Err(trip) = self.envelope.check_inputs(
+            &reference,
+            &self.position,
+            previous,
+            self.stop.is_some(),
+            self.cycle,
+        ) {
             match trip.limit.reaction() {
                 Reaction::ControlledStop => {
                     // From the state the law tracked last, one period ago: the stop
@@ -390,8 +493,11 @@ impl<B: DriveBackend> Controller<B> {
                     reference = stop.at(t);
                     self.stop = Some(stop);
                     self.trip = Some(trip);
+                    self.supervisor.stopping(Cause::Trip(trip), self.cycle, t);
                 }
                 Reaction::SafeOutput => {
+                    self.trip = Some(trip);
+                    self.supervisor.fault(Cause::Trip(trip), self.cycle, t);
                     return Err(RunError::Trip {
                         trip,
                         reaction: Reaction::SafeOutput,
@@ -403,7 +509,10 @@ impl<B: DriveBackend> Controller<B> {
         if let Err(trip) = self
             .envelope
             .check_command(&out.command, &self.last_command, self.cycle)
+            .and_then(|()| self.stall.check(&out.command, &self.position, self.cycle))
         {
+            self.trip = Some(trip);
+            self.supervisor.fault(Cause::Trip(trip), self.cycle, t);
             return Err(RunError::Trip {
                 trip,
                 reaction: Reaction::SafeOutput,
@@ -432,13 +541,16 @@ impl<B: DriveBackend> Controller<B> {
                 compute_ns: t1.saturating_sub(t0),
                 ..CycleTiming::default()
             },
+            state: self.supervisor.state(),
         };
         self.stats.add(t, &reference.vel, &out, self.axes);
         let fb = match self.backend.exchange(&cmd) {
             Ok(fb) => fb,
             Err(error) => {
+                self.supervisor.fault(Cause::Exchange(error), self.cycle, t);
                 let mut record = record;
                 record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
+                record.state = self.supervisor.state();
                 self.failed = Some(record);
                 return Err(RunError::Hal {
                     cycle: self.cycle,
@@ -449,16 +561,23 @@ impl<B: DriveBackend> Controller<B> {
         let mut record = record;
         record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
         // A fault names the cycle whose command it answers, as the record does.
-        let answered = self.take_feedback(&fb);
+        let answered = self.take_feedback(&fb, t);
         self.cycle += 1;
+        if let Some(stop) = &self.stop
+            && answered.is_ok()
+            && stop.done(t)
+        {
+            self.supervisor.at_rest(self.cycle - 1, t);
+        }
+        record.state = self.supervisor.state();
         if let Err(e) = answered {
             self.failed = Some(record);
             return Err(e);
         }
-        if let (Some(stop), Some(trip)) = (&self.stop, self.trip)
-            && stop.done(t)
-        {
-            // At rest and held: this cycle's record is kept, then the run ends.
+        if let (State::Faulted, Some(trip)) = (self.supervisor.state(), self.trip) {
+            // At rest and held after a trip: this cycle's record is kept, then the run
+            // ends. (After a stop request the supervisor is `Disabled` and the record
+            // goes out as usual; the loop sees the state and ends.)
             self.failed = Some(record);
             return Err(RunError::Stopped {
                 trip,

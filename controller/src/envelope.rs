@@ -11,13 +11,28 @@
 //!   a command that jumps faster than `command_slew_per_s`): nothing more is sent but
 //!   the disabling command.
 //!
+//! The soft position limits bound where the reference could still be brought to rest:
+//! its position plus its braking distance v·|v| / (2·`acceleration_max`), so that a
+//! controlled stop begun from any accepted reference ends inside them.
+//!
 //! During a controlled stop only the immediate checks apply (the trip that started it
-//! would otherwise trip again). Everything here is `Copy` and allocation-free.
+//! would otherwise trip again), and the following error must stay below three times its
+//! bound: a stop whose error keeps growing (a frozen encoder, a drive that does not
+//! follow) escalates to the immediate safe output. Everything here is `Copy` and
+//! allocation-free.
 
 use config::AxisEnvelope;
 use hal::MAX_AXES;
 
 use crate::law::Reference;
+
+/// During a controlled stop the following error may grow to this many times its bound
+/// (a law's transient after the trip) before the stop escalates to the safe output.
+pub const STOP_ERROR_FACTOR: f64 = 3.0;
+
+/// How long the command may stay at its limit while the measured position does not
+/// move (within two counts) before the axis counts as stalled, s.
+pub const STALL_S: f64 = 0.05;
 
 /// How long a controlled stop holds the axes at rest before the drive is disabled, s.
 pub const HOLD_S: f64 = 0.1;
@@ -32,6 +47,14 @@ pub enum Limit {
     Velocity,
     Acceleration,
     FollowingError,
+    /// The following error kept growing during a controlled stop, past three times its bound:
+    /// the feedback (a frozen encoder) or the drive cannot be trusted to stop.
+    FollowingErrorInStop,
+    /// The measured position moved more in one period than `feedback_step_max`.
+    FeedbackStep,
+    /// The command has been at its limit for [`STALL_S`] while the measured position
+    /// did not move: a frozen encoder, or a blocked axis.
+    Stall,
     CommandSlew,
     NonFinitePosition,
     NonFiniteReference,
@@ -44,11 +67,14 @@ impl Limit {
         match self {
             Self::PositionMin => "position_min (measured)",
             Self::PositionMax => "position_max (measured)",
-            Self::ReferencePositionMin => "position_min (reference)",
-            Self::ReferencePositionMax => "position_max (reference)",
+            Self::ReferencePositionMin => "position_min (reference or its stop)",
+            Self::ReferencePositionMax => "position_max (reference or its stop)",
             Self::Velocity => "velocity_max",
             Self::Acceleration => "acceleration_max",
             Self::FollowingError => "following_error_max",
+            Self::FollowingErrorInStop => "3 × following_error_max (during a controlled stop)",
+            Self::FeedbackStep => "feedback_step_max",
+            Self::Stall => "the command at its limit with the position still (s)",
             Self::CommandSlew => "command_slew_per_s",
             Self::NonFinitePosition => "a finite measured position",
             Self::NonFiniteReference => "a finite reference",
@@ -60,6 +86,9 @@ impl Limit {
     pub const fn reaction(self) -> Reaction {
         match self {
             Self::CommandSlew
+            | Self::FollowingErrorInStop
+            | Self::FeedbackStep
+            | Self::Stall
             | Self::NonFinitePosition
             | Self::NonFiniteReference
             | Self::NonFiniteCommand => Reaction::SafeOutput,
@@ -130,12 +159,14 @@ impl Envelope {
         &self.axis[i]
     }
 
-    /// Before the law: the reference and what was measured. `stopping`: only the
-    /// immediate checks.
+    /// Before the law: the reference and what was measured. `previous`: the position
+    /// measured `periods` periods before (none on the first cycle). `stopping`: only
+    /// the immediate checks and the stop's following-error bound.
     pub fn check_inputs(
         &self,
         reference: &Reference,
         position: &[f64; MAX_AXES],
+        previous: Option<(&[f64; MAX_AXES], u64)>,
         stopping: bool,
         cycle: u64,
     ) -> Result<(), Trip> {
@@ -158,14 +189,30 @@ impl Envelope {
             if !x.is_finite() {
                 return trip(Limit::NonFinitePosition, x, 0.0);
             }
+            if let Some((before, periods)) = previous {
+                let step = x - before[i];
+                let bound = e.feedback_step_max * periods.max(1) as f64;
+                if step.abs() > bound {
+                    return trip(Limit::FeedbackStep, step, bound);
+                }
+            }
             if stopping {
+                if (p - x).abs() > STOP_ERROR_FACTOR * e.following_error_max {
+                    return trip(
+                        Limit::FollowingErrorInStop,
+                        p - x,
+                        STOP_ERROR_FACTOR * e.following_error_max,
+                    );
+                }
                 continue;
             }
-            if p < e.position_min {
-                return trip(Limit::ReferencePositionMin, p, e.position_min);
+            // Where the reference would come to rest, braking at the envelope's rate.
+            let rest = p + v * v.abs() / (2.0 * e.acceleration_max);
+            if p.min(rest) < e.position_min {
+                return trip(Limit::ReferencePositionMin, p.min(rest), e.position_min);
             }
-            if p > e.position_max {
-                return trip(Limit::ReferencePositionMax, p, e.position_max);
+            if p.max(rest) > e.position_max {
+                return trip(Limit::ReferencePositionMax, p.max(rest), e.position_max);
             }
             if v.abs() > e.velocity_max {
                 return trip(Limit::Velocity, v, e.velocity_max);
@@ -213,6 +260,73 @@ impl Envelope {
                     bound: self.axis[i].command_slew_per_s,
                     cycle,
                 });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Watches each axis for a stall: the command at its limit while the measured
+/// position stays within two counts, for [`STALL_S`]. Nothing but a frozen encoder or
+/// a blocked axis does that (a law with authority moves the axis), and a controlled
+/// stop cannot be trusted to end it: the immediate safe output.
+#[derive(Debug, Clone, Copy)]
+pub struct StallMonitor {
+    limit: [f64; MAX_AXES],
+    still: [f64; MAX_AXES],
+    /// Where each axis was when its stall began.
+    anchor: [f64; MAX_AXES],
+    count: [u32; MAX_AXES],
+    cycles: u32,
+    axes: usize,
+}
+
+impl StallMonitor {
+    /// `limit`: the command limit per axis; `resolution`: one encoder count, SI.
+    pub fn new(
+        limit: [f64; MAX_AXES],
+        resolution: [f64; MAX_AXES],
+        axes: usize,
+        period_s: f64,
+    ) -> Self {
+        let mut still = [0.0; MAX_AXES];
+        for i in 0..axes {
+            still[i] = 2.0 * resolution[i];
+        }
+        Self {
+            limit,
+            still,
+            anchor: [0.0; MAX_AXES],
+            count: [0; MAX_AXES],
+            cycles: (STALL_S / period_s).round().max(1.0) as u32,
+            axes,
+        }
+    }
+
+    /// One cycle: the command about to be sent and the position it was computed on.
+    pub fn check(
+        &mut self,
+        command: &[f64; MAX_AXES],
+        position: &[f64; MAX_AXES],
+        cycle: u64,
+    ) -> Result<(), Trip> {
+        for i in 0..self.axes {
+            let saturated = command[i].abs() >= self.limit[i] * (1.0 - 1e-9);
+            if !saturated || (position[i] - self.anchor[i]).abs() > self.still[i] {
+                self.count[i] = 0;
+                self.anchor[i] = position[i];
+            }
+            if saturated {
+                self.count[i] += 1;
+                if self.count[i] > self.cycles {
+                    return Err(Trip {
+                        limit: Limit::Stall,
+                        axis: i,
+                        value: f64::from(self.count[i]) * STALL_S / f64::from(self.cycles),
+                        bound: STALL_S,
+                        cycle,
+                    });
+                }
             }
         }
         Ok(())
@@ -296,6 +410,7 @@ mod tests {
             acceleration_max: 4.0,
             following_error_max: 0.1,
             command_slew_per_s: 1000.0,
+            feedback_step_max: 0.01,
         };
         Envelope::new(axis, 1, 0.001)
     }
@@ -317,7 +432,7 @@ mod tests {
             p[0] = x;
             p
         };
-        assert_eq!(e.check_inputs(&ok, &at(0.45), false, 7), Ok(()));
+        assert_eq!(e.check_inputs(&ok, &at(0.45), None, false, 7), Ok(()));
         let cases = [
             (reference(1.2, 0.0, 0.0), 1.2, Limit::ReferencePositionMax),
             (reference(0.5, -2.5, 0.0), 0.5, Limit::Velocity),
@@ -332,20 +447,85 @@ mod tests {
             ),
         ];
         for (r, x, limit) in cases {
-            let trip = e.check_inputs(&r, &at(x), false, 7).expect_err("trips");
+            let trip = e
+                .check_inputs(&r, &at(x), None, false, 7)
+                .expect_err("trips");
             assert_eq!(trip.limit, limit);
             assert_eq!(trip.cycle, 7);
         }
         assert_eq!(Limit::FollowingError.reaction(), Reaction::ControlledStop);
         assert_eq!(Limit::NonFinitePosition.reaction(), Reaction::SafeOutput);
-        // While stopping, only what is not finite trips.
-        assert_eq!(e.check_inputs(&ok, &at(0.3), true, 8), Ok(()));
-        assert!(e.check_inputs(&ok, &at(f64::NAN), true, 8).is_err());
+        // While stopping, only what is not finite, a jump, or three times the following
+        // error trips, and all of those are the immediate safe output.
+        assert_eq!(e.check_inputs(&ok, &at(0.25), None, true, 8), Ok(()));
+        for x in [f64::NAN, 0.15] {
+            let trip = e
+                .check_inputs(&ok, &at(x), None, true, 8)
+                .expect_err("trips");
+            assert_eq!(trip.limit.reaction(), Reaction::SafeOutput);
+        }
+        assert_eq!(
+            e.check_inputs(&ok, &at(0.15), None, true, 8)
+                .expect_err("escalates")
+                .limit,
+            Limit::FollowingErrorInStop
+        );
+        // A jump of the measured position: against the bound times the periods between.
+        let jump = e
+            .check_inputs(&ok, &at(0.45), Some((&at(0.43), 1)), false, 9)
+            .expect_err("jump");
+        assert_eq!((jump.limit, jump.bound), (Limit::FeedbackStep, 0.01));
+        assert_eq!(
+            e.check_inputs(&ok, &at(0.45), Some((&at(0.43), 3)), false, 9),
+            Ok(()),
+            "three periods after an overrun skip"
+        );
+        // The braking distance counts: at 0.9 moving at 1.0 it would stop at
+        // 0.9 + 1/(2·4) = 1.025, past 1.0.
+        let braking = e
+            .check_inputs(&reference(0.9, 1.0, 0.0), &at(0.9), None, false, 10)
+            .expect_err("stop distance");
+        assert_eq!(braking.limit, Limit::ReferencePositionMax);
+        assert!((braking.value - 1.025).abs() < 1e-12);
         let mut u = [0.0; MAX_AXES];
         u[0] = 2.0; // 2000 per s against 1000
         let trip = e.check_command(&u, &[0.0; MAX_AXES], 9).expect_err("slew");
         assert_eq!(trip.limit, Limit::CommandSlew);
         assert_eq!(trip.limit.reaction(), Reaction::SafeOutput);
+    }
+
+    #[test]
+    fn a_saturated_command_on_a_still_axis_is_a_stall() {
+        let mut limit = [0.0; MAX_AXES];
+        limit[0] = 10.0;
+        let mut res = [0.0; MAX_AXES];
+        res[0] = 1e-3;
+        let mut m = StallMonitor::new(limit, res, 1, 0.001);
+        let (mut u, mut x) = ([0.0; MAX_AXES], [0.0; MAX_AXES]);
+        u[0] = 10.0;
+        // Saturated but moving: never a stall.
+        for k in 0..200u32 {
+            x[0] = f64::from(k) * 0.01;
+            assert_eq!(m.check(&u, &x, k.into()), Ok(()));
+        }
+        // Saturated and still (within two counts): a stall after 50 cycles.
+        let mut tripped = None;
+        for k in 0..100u64 {
+            x[0] = 5.0 + if k % 2 == 0 { 0.0 } else { 1.5e-3 };
+            if let Err(t) = m.check(&u, &x, k) {
+                tripped = Some((k, t));
+                break;
+            }
+        }
+        let (k, trip) = tripped.expect("a stall");
+        assert_eq!((k, trip.limit), (50, Limit::Stall));
+        assert_eq!(trip.limit.reaction(), Reaction::SafeOutput);
+        // Still but not saturated: nothing.
+        let mut m = StallMonitor::new(limit, res, 1, 0.001);
+        u[0] = 9.0;
+        for k in 0..200 {
+            assert_eq!(m.check(&u, &x, k), Ok(()));
+        }
     }
 
     #[test]

@@ -20,6 +20,7 @@ pub mod law;
 pub mod recorder;
 pub mod report;
 pub mod runtime;
+pub mod supervisor;
 /// Real-time thread set-up lives in `hal` (a drive process needs it too).
 pub use hal::rt;
 pub mod timing;

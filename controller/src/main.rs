@@ -17,7 +17,7 @@ use config::runtime::{BackendKind, Mode, Overrun};
 use config::{ConfigError, Preset};
 use controller::cycle::{Controller, StartError, TrackingStats};
 use controller::recorder::{Layout, Overflow, RecordFile, RecordSink, Recorder};
-use controller::report::{EndingKind, RecordingSummary, Summary, TripSummary};
+use controller::report::{EndingKind, RecordingSummary, Summary, SupervisorSummary, TripSummary};
 use controller::rt::{self, RtSettings};
 use controller::runtime::{self, Ending, OverrunPolicy, Pacing};
 use controller::timing::TimingStats;
@@ -127,6 +127,7 @@ struct LoopResult {
     timing: TimingStats,
     ending: Ending,
     stop_error: Option<hal::HalError>,
+    supervisor: controller::supervisor::Supervisor,
 }
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
@@ -145,6 +146,19 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
         )));
     }
     let startup_timeout = Duration::from_secs_f64(cli.startup_timeout_s);
+    if preset.runtime.backend == BackendKind::InProcess
+        && let Some((n, f)) = preset
+            .plant
+            .faults
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.kind.is_transport())
+    {
+        return Err(AppError::Startup(format!(
+            "plant.fault[{n}].kind = {}: a transport fault needs a drive process              (--backend iceoryx2 --spawn-plant); the in-process backend has no wire",
+            f.kind.name()
+        )));
+    }
     let plant = if cli.spawn_plant {
         if preset.runtime.backend != BackendKind::Iceoryx2 {
             return Err(AppError::Startup(
@@ -304,6 +318,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 timing,
                 ending,
                 stop_error,
+                supervisor: *ctl.supervisor(),
             })
         })
         .map_err(|e| AppError::Startup(format!("cannot start the control thread: {e}")))?;
@@ -329,11 +344,32 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             timing,
             ending,
             stop_error,
+            supervisor,
         }) => {
             if let Some(e) = stop_error {
                 tracing::warn!("disabling command failed: {e}");
             }
+            for t in supervisor.transitions() {
+                if t.to == controller::supervisor::State::Faulted {
+                    tracing::warn!(
+                        cycle = t.cycle,
+                        "supervisor: {} -> {}: {}",
+                        t.from.name(),
+                        t.to.name(),
+                        t.cause
+                    );
+                } else {
+                    tracing::info!(
+                        cycle = t.cycle,
+                        "supervisor: {} -> {}: {}",
+                        t.from.name(),
+                        t.to.name(),
+                        t.cause
+                    );
+                }
+            }
             let mut summary = Summary::new(&preset, backend_name, &stats);
+            summary.supervisor = Some(SupervisorSummary::of(&supervisor, &preset));
             if realtime {
                 let t = timing.summary();
                 tracing::info!(
@@ -348,6 +384,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             let mut recording_error = None;
             if let (Some(sink), Some(recorder)) = (sink, recorder) {
                 let lost = sink.lost();
+                let lost_transitions = sink.lost_transitions();
                 let pushed = sink.pushed();
                 drop(sink);
                 let path = recorder.path().display().to_string();
@@ -359,6 +396,13 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                         (0, Some(text))
                     }
                 };
+                if lost_transitions > 0 {
+                    tracing::warn!(
+                        lost_transitions,
+                        "recorder queue overflowed: {lost_transitions} supervisor transitions \
+                         are missing from {path} (the summary has them)"
+                    );
+                }
                 if lost > 0 {
                     tracing::warn!(
                         lost,
@@ -389,7 +433,8 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                     Ending::Failed(
                         e @ (controller::RunError::DriveFault { .. }
                         | controller::RunError::Trip { .. }
-                        | controller::RunError::Stopped { .. }),
+                        | controller::RunError::Stopped { .. }
+                        | controller::RunError::NotEnabled { .. }),
                     ),
                     _,
                 ) => (EndingKind::Fault, Some(e.to_string())),

@@ -30,6 +30,17 @@ pub const FLUSH_EVERY: Duration = Duration::from_millis(100);
 const MCAP_CHUNK_BYTES: u64 = 48 * 1024;
 
 use crate::cycle::CycleRecord;
+use crate::supervisor::Transition;
+
+/// What goes through the queue: a cycle, or a transition of the supervisor (in the
+/// order they happened).
+// Both are `Copy` and fixed-size; boxing would allocate on the loop.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy)]
+pub enum Entry {
+    Cycle(CycleRecord),
+    Transition(Transition),
+}
 
 /// What to do with a record when the queue is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -43,9 +54,10 @@ pub enum Overflow {
 /// The control thread's end.
 #[derive(Debug)]
 pub struct RecordSink {
-    producer: rtrb::Producer<CycleRecord>,
+    producer: rtrb::Producer<Entry>,
     overflow: Overflow,
     lost: u64,
+    lost_transitions: u64,
     pushed: u64,
     failed: Arc<AtomicBool>,
 }
@@ -54,19 +66,32 @@ impl RecordSink {
     /// Hands one record to the writer. Never allocates; under `Wait` it spins and
     /// yields while the queue is full, and gives up if the writer has failed.
     pub fn push(&mut self, record: &CycleRecord) {
-        let mut rec = *record;
+        match self.push_entry(Entry::Cycle(*record)) {
+            Some(true) => self.pushed += 1,
+            Some(false) => self.lost += 1,
+            // The writer is gone: a recording failure, reported as such.
+            None => {}
+        }
+    }
+
+    /// Hands a transition of the supervisor to the writer, as [`push`](Self::push)
+    /// (a dropped one is counted apart from the cycles).
+    pub fn push_transition(&mut self, transition: &Transition) {
+        if self.push_entry(Entry::Transition(*transition)) == Some(false) {
+            self.lost_transitions += 1;
+        }
+    }
+
+    /// `Some(true)`: queued; `Some(false)`: dropped, the queue full; `None`: the writer
+    /// has failed.
+    fn push_entry(&mut self, entry: Entry) -> Option<bool> {
+        let mut rec = entry;
         loop {
             match self.producer.push(rec) {
-                Ok(()) => {
-                    self.pushed += 1;
-                    return;
-                }
+                Ok(()) => return Some(true),
                 Err(rtrb::PushError::Full(back)) => match self.overflow {
-                    Overflow::DropAndCount => {
-                        self.lost += 1;
-                        return;
-                    }
-                    Overflow::Wait if self.writer_failed() => return,
+                    Overflow::DropAndCount => return Some(false),
+                    Overflow::Wait if self.writer_failed() => return None,
                     Overflow::Wait => {
                         rec = back;
                         std::thread::yield_now();
@@ -81,9 +106,15 @@ impl RecordSink {
         self.failed.load(Ordering::Relaxed)
     }
 
-    /// Records dropped because the queue was full.
+    /// Cycle records dropped because the queue was full.
     pub fn lost(&self) -> u64 {
         self.lost
+    }
+
+    /// Supervisor transitions dropped because the queue was full (they are in the
+    /// summary all the same).
+    pub fn lost_transitions(&self) -> u64 {
+        self.lost_transitions
     }
 
     pub fn pushed(&self) -> u64 {
@@ -185,6 +216,7 @@ impl Recorder {
                 producer,
                 overflow,
                 lost: 0,
+                lost_transitions: 0,
                 pushed: 0,
                 failed,
             },
@@ -234,6 +266,7 @@ impl Format {
 /// One output format, on the writer thread.
 trait RowWriter {
     fn row(&mut self, r: &CycleRecord) -> std::io::Result<()>;
+    fn transition(&mut self, t: &Transition) -> std::io::Result<()>;
     /// Hands what is buffered to the kernel.
     fn flush(&mut self) -> std::io::Result<()>;
     fn finish(self: Box<Self>) -> std::io::Result<()>;
@@ -257,7 +290,7 @@ impl Csv {
         if layout.timing {
             write!(out, ",wake_latency_ns,compute_ns,exchange_ns,period_ns")?;
         }
-        writeln!(out)?;
+        writeln!(out, ",state")?;
         Ok(Self {
             out,
             axes: layout.axis_names.len(),
@@ -285,7 +318,21 @@ impl RowWriter for Csv {
                 t.wake_latency_ns, t.compute_ns, t.exchange_ns, t.period_ns
             )?;
         }
-        writeln!(out)
+        writeln!(out, ",{}", r.state.name())
+    }
+
+    /// A comment line where it happened: `# transition cycle=… t_s=… enabled -> faulted: …`
+    /// (`pandas.read_csv(path, comment="#")` skips it).
+    fn transition(&mut self, t: &Transition) -> std::io::Result<()> {
+        writeln!(
+            self.out,
+            "# transition cycle={} t_s={} {} -> {}: {}",
+            t.cycle,
+            t.t_s,
+            t.from.name(),
+            t.to.name(),
+            t.cause
+        )
     }
 
     fn flush(&mut self) -> std::io::Result<()> {
@@ -302,6 +349,11 @@ impl RowWriter for Csv {
 struct Mcap {
     writer: mcap::Writer<BufWriter<File>>,
     channel: u16,
+    events: u16,
+    /// Sequence numbers of the events channel.
+    event_seq: u32,
+    /// Time of the last cycle written, ns (an event after it is logged then).
+    last_ns: u64,
     axis_names: Vec<String>,
     timing: bool,
     buf: Vec<u8>,
@@ -313,6 +365,7 @@ fn mcap_err(e: mcap::McapError) -> std::io::Error {
 
 impl Mcap {
     const TOPIC: &'static str = "/tdc/cycle";
+    const EVENTS: &'static str = "/tdc/supervisor";
 
     fn new(out: BufWriter<File>, layout: &Layout) -> std::io::Result<Self> {
         let mut writer = mcap::WriteOptions::new()
@@ -329,7 +382,8 @@ impl Mcap {
                 "cycle": {"type": "integer"},
                 "t_s": {"type": "number"},
                 "joints": {"type": "object", "description": "per joint: ref, pos, err, cmd, eps_hat (SI)"},
-                "timing_ns": {"type": "object"}
+                "timing_ns": {"type": "object"},
+                "state": {"type": "string", "description": "the supervisor's state after the cycle"}
             }
         });
         let schema_id = writer
@@ -343,9 +397,39 @@ impl Mcap {
                 &std::collections::BTreeMap::new(),
             )
             .map_err(mcap_err)?;
+        let event_schema = serde_json::json!({
+            "type": "object",
+            "title": "tdc.Transition",
+            "properties": {
+                "cycle": {"type": "integer"},
+                "t_s": {"type": "number"},
+                "from": {"type": "string"},
+                "to": {"type": "string"},
+                "cause": {"type": "string"},
+                "trip": {"type": "object", "description": "limit, axis, value, bound (SI), cycle"}
+            }
+        });
+        let event_schema_id = writer
+            .add_schema(
+                "tdc.Transition",
+                "jsonschema",
+                event_schema.to_string().as_bytes(),
+            )
+            .map_err(mcap_err)?;
+        let events = writer
+            .add_channel(
+                event_schema_id,
+                Self::EVENTS,
+                "json",
+                &std::collections::BTreeMap::new(),
+            )
+            .map_err(mcap_err)?;
         Ok(Self {
             writer,
             channel,
+            events,
+            event_seq: 0,
+            last_ns: 0,
             axis_names: layout.axis_names.clone(),
             timing: layout.timing,
             buf: Vec::with_capacity(1024),
@@ -365,8 +449,10 @@ impl RowWriter for Mcap {
                 }),
             );
         }
-        let mut msg =
-            serde_json::json!({"seq": r.seq, "cycle": r.cycle, "t_s": r.t_s, "joints": joints});
+        let mut msg = serde_json::json!({
+            "seq": r.seq, "cycle": r.cycle, "t_s": r.t_s, "joints": joints,
+            "state": r.state.name()
+        });
         if self.timing {
             let t = r.timing;
             msg["timing_ns"] = serde_json::json!({
@@ -377,9 +463,37 @@ impl RowWriter for Mcap {
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, &msg).map_err(std::io::Error::other)?;
         let time_ns = (r.t_s * 1e9).round() as u64;
+        self.last_ns = time_ns;
         let header = mcap::records::MessageHeader {
             channel_id: self.channel,
             sequence: r.seq as u32,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, &self.buf)
+            .map_err(mcap_err)
+    }
+
+    fn transition(&mut self, t: &Transition) -> std::io::Result<()> {
+        let mut msg = serde_json::json!({
+            "cycle": t.cycle, "t_s": t.t_s, "from": t.from.name(), "to": t.to.name(),
+            "cause": t.cause.to_string()
+        });
+        if let crate::supervisor::Cause::Trip(trip) = t.cause {
+            msg["trip"] = serde_json::json!({
+                "limit": trip.limit.name(), "axis": trip.axis, "value": trip.value,
+                "bound": trip.bound, "cycle": trip.cycle,
+                "reaction": trip.limit.reaction().name()
+            });
+        }
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, &msg).map_err(std::io::Error::other)?;
+        let time_ns = ((t.t_s * 1e9).round() as u64).max(self.last_ns);
+        self.event_seq += 1;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.events,
+            sequence: self.event_seq,
             log_time: time_ns,
             publish_time: time_ns,
         };
@@ -403,7 +517,7 @@ impl RowWriter for Mcap {
 }
 
 fn write_rows(
-    mut consumer: rtrb::Consumer<CycleRecord>,
+    mut consumer: rtrb::Consumer<Entry>,
     out: BufWriter<File>,
     format: Format,
     layout: &Layout,
@@ -418,7 +532,8 @@ fn write_rows(
     let mut flushed = Instant::now();
     loop {
         match consumer.pop() {
-            Ok(r) => {
+            Ok(Entry::Transition(t)) => writer.transition(&t)?,
+            Ok(Entry::Cycle(r)) => {
                 writer.row(&r)?;
                 rows += 1;
                 written.store(rows, Ordering::Relaxed);

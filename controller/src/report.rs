@@ -4,6 +4,8 @@ use config::Preset;
 use serde::Serialize;
 
 use crate::cycle::{TrackingStats, display_unit};
+use crate::envelope::Trip;
+use crate::supervisor::{Cause, Supervisor};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct JointSummary {
@@ -64,6 +66,70 @@ pub struct Summary {
     pub recording: Option<RecordingSummary>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub timing: Option<serde_json::Value>,
+    /// The supervisor: its last state, the latched fault, every transition.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub supervisor: Option<SupervisorSummary>,
+}
+
+/// The supervisor at the end of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct SupervisorSummary {
+    pub state: &'static str,
+    /// The fault latched until a reset, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub latched: Option<String>,
+    pub transitions: Vec<TransitionSummary>,
+    /// Transitions made; more than listed when the log overflowed.
+    pub transition_count: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TransitionSummary {
+    pub cycle: u64,
+    pub t_s: f64,
+    pub from: &'static str,
+    pub to: &'static str,
+    pub cause: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trip: Option<TripSummary>,
+}
+
+impl TripSummary {
+    pub fn of(trip: &Trip, preset: &Preset) -> Self {
+        Self {
+            limit: trip.limit.name().to_owned(),
+            axis: trip.axis,
+            axis_name: preset.drive.axis[trip.axis].name().to_owned(),
+            value: trip.value,
+            bound: trip.bound,
+            cycle: trip.cycle,
+            reaction: trip.limit.reaction().name().to_owned(),
+        }
+    }
+}
+
+impl SupervisorSummary {
+    pub fn of(s: &Supervisor, preset: &Preset) -> Self {
+        Self {
+            state: s.state().name(),
+            latched: s.latched().map(|c| c.to_string()),
+            transitions: s
+                .transitions()
+                .map(|t| TransitionSummary {
+                    cycle: t.cycle,
+                    t_s: t.t_s,
+                    from: t.from.name(),
+                    to: t.to.name(),
+                    cause: t.cause.to_string(),
+                    trip: match &t.cause {
+                        Cause::Trip(trip) => Some(TripSummary::of(trip, preset)),
+                        _ => None,
+                    },
+                })
+                .collect(),
+            transition_count: s.transition_count(),
+        }
+    }
 }
 
 /// An envelope trip: which limit, where, the value against the bound, the reaction.
@@ -117,6 +183,7 @@ impl Summary {
             joints,
             recording: None,
             timing: None,
+            supervisor: None,
         }
     }
 

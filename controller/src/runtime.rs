@@ -20,6 +20,7 @@ use hal::DriveBackend;
 
 use crate::cycle::{Controller, NoClock, RunError};
 use crate::recorder::RecordSink;
+use crate::supervisor::{Cause, State};
 use crate::timing::TimingStats;
 
 /// What to do when a cycle's work ends after the next deadline.
@@ -46,7 +47,8 @@ pub enum Pacing {
 pub enum Ending {
     /// All requested cycles ran.
     Completed,
-    /// The stop flag was raised (Ctrl-C, a supervisor).
+    /// The stop flag was raised (Ctrl-C, SIGTERM): the controlled stop it began has
+    /// brought every axis to rest.
     Interrupted,
     /// The emergency stop was raised before cycle `cycle` was commanded: nothing more
     /// is sent but the disabling command (the drive's safe output).
@@ -62,7 +64,14 @@ pub enum Ending {
 
 pub use hal::clock::{MonotonicClock, monotonic_ns, sleep_until_ns};
 
-/// Runs up to `cycles` cycles of a connected controller. Never allocates.
+/// Runs `cycles` cycles of a connected controller (and, if a controlled stop is under
+/// way when they are done, the stop to its end), then hands the supervisor's
+/// transitions to the recording. Never allocates.
+///
+/// The stop flag (Ctrl-C, SIGTERM) begins a controlled stop: the reference decelerates
+/// to rest at each axis' `acceleration_max` while the law tracks it, then the run ends
+/// [`Ending::Interrupted`]. The emergency stop ends the run at once, before the next
+/// command.
 pub fn run<B: DriveBackend>(
     ctl: &mut Controller<B>,
     cycles: u64,
@@ -72,20 +81,91 @@ pub fn run<B: DriveBackend>(
     estop: &AtomicBool,
     timing: &mut TimingStats,
 ) -> Ending {
+    let ending = run_cycles(
+        ctl,
+        cycles,
+        pacing,
+        sink.as_deref_mut(),
+        stop,
+        estop,
+        timing,
+    );
+    let cause = match ending {
+        Ending::Completed => Some(Cause::Completed),
+        Ending::EmergencyStop { .. } => Some(Cause::EmergencyStop),
+        Ending::Overrun { late_ns, .. } => Some(Cause::Overrun { late_ns }),
+        Ending::RecordingFailed { .. } => Some(Cause::RecordingFailed),
+        // The cycle that failed, or the stop at rest, made its own transition.
+        Ending::Failed(_) | Ending::Interrupted => None,
+    };
+    if let Some(cause) = cause {
+        ctl.conclude(cause);
+    }
+    drain_transitions(ctl, sink);
+    ending
+}
+
+/// Hands the transitions not yet recorded to the recording (none without one).
+fn drain_transitions<B: DriveBackend>(ctl: &mut Controller<B>, sink: Option<&mut RecordSink>) {
+    match sink {
+        Some(s) => {
+            while let Some(t) = ctl.pop_transition() {
+                s.push_transition(&t);
+            }
+        }
+        None => while ctl.pop_transition().is_some() {},
+    }
+}
+
+/// Whether the loop goes on: cycles left, or a controlled stop not yet at rest.
+fn more<B: DriveBackend>(ctl: &Controller<B>, done: u64, cycles: u64) -> bool {
+    done < cycles || ctl.supervisor().state() == State::Stopping
+}
+
+/// The stop flag: the first time, a controlled stop. `Some` when the run must end now
+/// (nothing under way to stop, or the stop has ended at rest).
+fn take_stop<B: DriveBackend>(ctl: &mut Controller<B>, stop: &AtomicBool) -> Option<Ending> {
+    if !stop.load(Ordering::Relaxed) {
+        return None;
+    }
+    match ctl.supervisor().state() {
+        State::Enabling | State::Enabled => {
+            ctl.request_stop();
+            None
+        }
+        State::Stopping => None,
+        _ => Some(Ending::Interrupted),
+    }
+}
+
+fn run_cycles<B: DriveBackend>(
+    ctl: &mut Controller<B>,
+    cycles: u64,
+    pacing: Pacing,
+    mut sink: Option<&mut RecordSink>,
+    stop: &AtomicBool,
+    estop: &AtomicBool,
+    timing: &mut TimingStats,
+) -> Ending {
+    let mut done = 0u64;
     match pacing {
         Pacing::Lockstep => {
-            for _ in 0..cycles {
+            while more(ctl, done, cycles) {
                 if estop.load(Ordering::Relaxed) {
                     return Ending::EmergencyStop {
                         cycle: ctl.cycles(),
                     };
                 }
-                if stop.load(Ordering::Relaxed) {
-                    return Ending::Interrupted;
+                if let Some(ending) = take_stop(ctl, stop) {
+                    return ending;
                 }
+                done += 1;
                 match ctl.cycle(&NoClock) {
                     Ok(rec) => {
                         if let Some(s) = sink.as_deref_mut() {
+                            while let Some(t) = ctl.pop_transition() {
+                                s.push_transition(&t);
+                            }
                             s.push(&rec);
                             if s.writer_failed() {
                                 return Ending::RecordingFailed { cycle: rec.cycle };
@@ -98,6 +178,9 @@ pub fn run<B: DriveBackend>(
                         }
                         return Ending::Failed(e);
                     }
+                }
+                if stop.load(Ordering::Relaxed) && ctl.supervisor().state() == State::Disabled {
+                    return Ending::Interrupted;
                 }
             }
             // A stop raised during the last cycle is not lost.
@@ -112,9 +195,9 @@ pub fn run<B: DriveBackend>(
             let clock = MonotonicClock;
             let mut deadline = monotonic_ns() + period_ns;
             let mut last_wake: Option<u64> = None;
-            for _ in 0..cycles {
-                if stop.load(Ordering::Relaxed) {
-                    return Ending::Interrupted;
+            while more(ctl, done, cycles) {
+                if let Some(ending) = take_stop(ctl, stop) {
+                    return ending;
                 }
                 sleep_until_ns(deadline);
                 if estop.load(Ordering::Relaxed) {
@@ -124,6 +207,7 @@ pub fn run<B: DriveBackend>(
                 }
                 let woke = monotonic_ns();
                 let cycle = ctl.cycles();
+                done += 1;
                 let mut rec = match ctl.cycle(&clock) {
                     Ok(rec) => rec,
                     Err(e) => {
@@ -144,24 +228,30 @@ pub fn run<B: DriveBackend>(
                     timing.period.add(rec.timing.period_ns as i64, cycle);
                 }
                 if let Some(s) = sink.as_deref_mut() {
+                    while let Some(t) = ctl.pop_transition() {
+                        s.push_transition(&t);
+                    }
                     s.push(&rec);
                     if s.writer_failed() {
                         return Ending::RecordingFailed { cycle };
                     }
                 }
+                if stop.load(Ordering::Relaxed) && ctl.supervisor().state() == State::Disabled {
+                    return Ending::Interrupted;
+                }
                 deadline += period_ns;
-                let done = monotonic_ns();
-                if done > deadline {
+                let done_ns = monotonic_ns();
+                if done_ns > deadline {
                     timing.overruns += 1;
                     match overrun {
                         OverrunPolicy::Stop => {
                             return Ending::Overrun {
                                 cycle,
-                                late_ns: done - deadline,
+                                late_ns: done_ns - deadline,
                             };
                         }
                         OverrunPolicy::Skip => {
-                            let missed = (done - deadline) / period_ns + 1;
+                            let missed = (done_ns - deadline) / period_ns + 1;
                             timing.skipped_periods += missed;
                             ctl.skip_periods(missed);
                             deadline += missed * period_ns;

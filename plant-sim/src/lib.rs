@@ -17,7 +17,7 @@ pub mod arm;
 pub mod friction;
 pub mod one_dof;
 
-use config::{ARM_JOINTS, FrictionParams, Injection, PlantModel, Preset};
+use config::{ARM_JOINTS, FaultKind, FaultSchedule, FrictionParams, PlantModel, Preset};
 use hal::message::{DeviceErrorKind, Faults};
 use hal::{DeviceError, DriveConfig, DriveDevice, EncoderSpec, MAX_AXES, Written};
 use rand::SeedableRng;
@@ -50,7 +50,11 @@ pub struct SimPlant {
     time_ns: u64,
     /// The output held since the last write.
     output: [f64; MAX_AXES],
-    inject: Option<Injection>,
+    /// The preset's scheduled faults (the device's kinds act here; the transport's in
+    /// the serve loop, [`TransportFaults`]).
+    faults: FaultSchedule,
+    /// Counts held by a frozen encoder, per axis, while its window lasts.
+    frozen: [Option<u32>; MAX_AXES],
 }
 
 /// Why a preset cannot be simulated.
@@ -114,7 +118,8 @@ impl SimPlant {
             time_s: 0.0,
             time_ns: 0,
             output: [0.0; MAX_AXES],
-            inject: p.inject,
+            faults: p.faults,
+            frozen: [None; MAX_AXES],
         })
     }
 
@@ -169,6 +174,56 @@ impl SimPlant {
     }
 }
 
+/// The transport's faults of a preset (`feedback_dropped`, `feedback_delayed`,
+/// `kill`): what the serve loop does with each answer, decided from the command's stamp
+/// (the drive's clock). Allocation-free.
+#[derive(Debug, Clone, Copy)]
+pub struct TransportFaults {
+    faults: FaultSchedule,
+}
+
+/// What to do with one answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Drill {
+    Send,
+    Withhold,
+    /// Send it late, ns.
+    Delay(u64),
+    /// The process must die now (SIGKILL), as a drive that crashes.
+    Kill,
+}
+
+impl TransportFaults {
+    pub fn from_preset(preset: &Preset) -> Self {
+        Self {
+            faults: preset.plant.faults,
+        }
+    }
+
+    /// Whether there is any transport fault at all.
+    pub fn any(&self) -> bool {
+        self.faults.iter().any(|f| f.kind.is_transport())
+    }
+
+    /// For the command stamped `stamp_ns`.
+    pub fn answer(&self, stamp_ns: u64) -> Drill {
+        let mut drill = Drill::Send;
+        for f in self.faults.iter() {
+            match f.kind {
+                FaultKind::Kill if stamp_ns >= f.at_ns => return Drill::Kill,
+                FaultKind::FeedbackDropped if f.active(stamp_ns) => drill = Drill::Withhold,
+                FaultKind::FeedbackDelayed { delay_ns }
+                    if f.active(stamp_ns) && drill == Drill::Send =>
+                {
+                    drill = Drill::Delay(delay_ns);
+                }
+                _ => {}
+            }
+        }
+        drill
+    }
+}
+
 impl SimPlant {
     /// Integrates the world from its time to drive time `at_ns` under the held output.
     /// Whole substeps only, bounded to one second so that a long stall cannot hang
@@ -181,7 +236,15 @@ impl SimPlant {
         self.time_ns = at_ns;
         let steps = ((dt_s / self.substep_s).round() as u64).min((1.0 / self.substep_s) as u64);
         let h = self.substep_s;
-        let u = self.output;
+        let mut u = self.output;
+        // A disturbance acts on the plant, not through the drive's output.
+        for f in self.faults.iter() {
+            if let FaultKind::TorqueStep { value } = f.kind
+                && f.active(at_ns)
+            {
+                u[f.axis] += value;
+            }
+        }
         match &mut self.dynamics {
             Dynamics::OneDof(d) => {
                 for _ in 0..steps {
@@ -235,24 +298,49 @@ impl DriveDevice for SimPlant {
 
     fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), DeviceError> {
         self.run_to(at_ns);
-        if let Some(inject) = self.inject
-            && self.time_ns >= (inject.read_fail_at_s * 1e9).round() as u64
-        {
-            return Err(
-                DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
-                    .on_axis(inject.read_fail_axis),
-            );
+        let t = self.time_ns;
+        for f in self.faults.iter() {
+            if f.kind == FaultKind::DeviceError && f.active(t) {
+                return Err(
+                    DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
+                        .on_axis(f.axis),
+                );
+            }
         }
         let mut x = [0.0; MAX_AXES];
         self.position(&mut x);
         for i in 0..self.axes {
-            let spec = &self.encoder[i];
+            let spec = self.encoder[i];
             let mut xi = x[i];
             if self.noise_counts > 0.0 {
                 let n: f64 = StandardNormal.sample(&mut self.rng);
                 xi += n * self.noise_counts * spec.resolution();
             }
-            counts[i] = spec.raw_of(spec.counts_at(xi));
+            let mut jump = 0i64;
+            let mut frozen = false;
+            for f in self.faults.iter().filter(|f| f.axis == i && f.active(t)) {
+                match f.kind {
+                    FaultKind::EncoderJump { counts } => jump += counts,
+                    FaultKind::NoiseBurst { counts } => {
+                        let n: f64 = StandardNormal.sample(&mut self.rng);
+                        xi += n * counts * spec.resolution();
+                    }
+                    FaultKind::EncoderFrozen => frozen = true,
+                    _ => {}
+                }
+            }
+            let raw = spec.raw_of(spec.counts_at(xi).wrapping_add(jump));
+            counts[i] = match (frozen, self.frozen[i]) {
+                (true, Some(held)) => held,
+                (true, None) => {
+                    self.frozen[i] = Some(raw);
+                    raw
+                }
+                (false, _) => {
+                    self.frozen[i] = None;
+                    raw
+                }
+            };
         }
         Ok(())
     }

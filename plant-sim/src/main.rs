@@ -25,7 +25,7 @@ use std::time::Duration;
 use clap::Parser;
 use config::ConfigError;
 use config::runtime::Mode;
-use hal::ipc::{DeviceEnd, IpcConfig, IpcError, Pacing, ServeSettings};
+use hal::ipc::{Answer, DeviceEnd, IpcConfig, IpcError, Pacing, ServeSettings};
 use hal::{DriveDevice, DriveEvent, DriveServer, MockDrive, MockSettings};
 use plant_sim::SimPlant;
 
@@ -205,11 +205,33 @@ fn serve<D: DriveDevice>(
         .map_err(|e| AppError::Arg(format!("cannot install the SIGUSR1 handler: {e}")))?;
     let _watcher = hal::ipc::estop::EstopWatcher::start(ipc, Arc::clone(&estop))?;
     let mut lost = 0u64;
-    let result = end.serve(&mut server, settings, stop, &estop, &mut |e| {
-        if events.push(*e).is_err() {
-            lost += 1;
-        }
-    });
+    // The preset's transport faults (drills): answers withheld, delayed, or the
+    // process killed, on the drive's clock.
+    let drills = plant_sim::TransportFaults::from_preset(preset);
+    if drills.any() {
+        tracing::warn!("fault drill: the preset schedules transport faults (plant.fault)");
+    }
+    let result = end.serve_with(
+        &mut server,
+        settings,
+        stop,
+        &estop,
+        &mut |e| {
+            if events.push(*e).is_err() {
+                lost += 1;
+            }
+        },
+        &mut |command| match drills.answer(command.stamp_ns) {
+            plant_sim::Drill::Send => Answer::Send,
+            plant_sim::Drill::Withhold => Answer::Withhold,
+            plant_sim::Drill::Delay(ns) => Answer::Delay(ns),
+            plant_sim::Drill::Kill => {
+                // A drive that dies mid-run: nothing is shut down or released.
+                let _ = signal_hook::low_level::raise(signal_hook::consts::SIGKILL);
+                Answer::Withhold
+            }
+        },
+    );
     drop(end);
     drop(_watcher);
     done.store(true, Ordering::Release);

@@ -72,6 +72,18 @@ pub(super) fn envelope(
             // default that bound would stop healthy runs. Any step within the range.
             None => 2.0 * limit / period_s,
         };
+        let resolution = drive.axis[i].encoder.resolution();
+        let feedback_step_max = match g.feedback_step_max {
+            Some(v) => c.positive(&key("feedback_step_max"), v)?,
+            None => 2.0 * velocity_max * period_s + 16.0 * resolution,
+        };
+        if feedback_step_max < 2.0 * resolution {
+            return Err(c.fail(
+                &key("feedback_step_max"),
+                feedback_step_max,
+                &format!("must be at least two encoder counts ({})", 2.0 * resolution),
+            ));
+        }
         // The built-in trajectory and the start must fit: refused now, not tripped later.
         if home - a < min || home + a > max {
             return Err(c.fail(
@@ -117,6 +129,7 @@ pub(super) fn envelope(
             acceleration_max,
             following_error_max,
             command_slew_per_s,
+            feedback_step_max,
         };
     }
     Ok(out)

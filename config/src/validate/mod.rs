@@ -95,7 +95,15 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
         drive,
         controller,
         trajectory,
-        plant: plant::params(&c, &raw.plant, model, stepping, initial_position, axes)?,
+        plant: plant::params(
+            &c,
+            &raw.plant,
+            model,
+            stepping,
+            initial_position,
+            axes,
+            timing.period_s,
+        )?,
         runtime: crate::runtime::validate(&raw.runtime, file)?,
     })
 }

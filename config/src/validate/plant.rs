@@ -141,6 +141,7 @@ pub(super) fn params(
     stepping: Stepping,
     initial_position: [f64; MAX_AXES],
     axes: usize,
+    period_s: f64,
 ) -> Result<PlantParams, ConfigError> {
     Ok(PlantParams {
         model,
@@ -149,23 +150,7 @@ pub(super) fn params(
         noise_counts: stepping.noise_counts,
         initial_position,
         friction: stepping.friction,
-        inject: match &p.inject {
-            None => None,
-            Some(i) => {
-                if i.read_fail_axis >= axes {
-                    return Err(c.fail(
-                        "plant.inject.read_fail_axis",
-                        i.read_fail_axis,
-                        &format!("must be an axis index, 0 to {}", axes - 1),
-                    ));
-                }
-                Some(crate::Injection {
-                    read_fail_axis: i.read_fail_axis,
-                    read_fail_at_s: c
-                        .non_negative("plant.inject.read_fail_at_s", i.read_fail_at_s)?,
-                })
-            }
-        },
+        faults: faults(c, &p.fault, axes, period_s)?,
     })
 }
 
@@ -399,4 +384,136 @@ fn is_psd3(m: &[[f64; 3]; 3], scale: f64) -> bool {
             .iter()
             .all(|&(a, b)| minor2(a, b) >= -eps * scale * scale)
         && det >= -eps * scale * scale * scale
+}
+
+/// `[[plant.fault]]`: each entry names a kind, exactly one of `at_s` and `at_cycle`,
+/// and the keys its kind needs and no other.
+fn faults(
+    c: &Check<'_>,
+    raw: &[crate::raw::RawFault],
+    axes: usize,
+    period_s: f64,
+) -> Result<crate::FaultSchedule, ConfigError> {
+    use crate::{FaultKind, MAX_FAULTS, ScheduledFault};
+    const KINDS: &str = "encoder_jump, encoder_frozen, noise_burst, torque_step, \
+                         device_error, feedback_dropped, feedback_delayed or kill";
+    let mut out = crate::FaultSchedule::NONE;
+    if raw.len() > MAX_FAULTS {
+        return Err(c.fail(
+            "plant.fault",
+            format!("{} entries", raw.len()),
+            &format!("at most {MAX_FAULTS}"),
+        ));
+    }
+    for (n, f) in raw.iter().enumerate() {
+        let key = |k: &str| format!("plant.fault[{n}].{k}");
+        // Which of the optional keys this kind takes.
+        let (needs_duration, counts, value, delay) = match f.kind.as_str() {
+            "encoder_jump" => (false, true, false, false),
+            "encoder_frozen" | "feedback_dropped" => (true, false, false, false),
+            "noise_burst" => (true, true, false, false),
+            "torque_step" => (true, false, true, false),
+            "feedback_delayed" => (true, false, false, true),
+            "device_error" | "kill" => (false, false, false, false),
+            other => {
+                return Err(c.fail(
+                    &key("kind"),
+                    format!("{other:?}"),
+                    &format!("must be {KINDS}"),
+                ));
+            }
+        };
+        for (name, given, wanted) in [
+            ("duration_s", f.duration_s.is_some(), needs_duration),
+            ("counts", f.counts.is_some(), counts),
+            ("value", f.value.is_some(), value),
+            ("delay_ms", f.delay_ms.is_some(), delay),
+        ] {
+            if given != wanted {
+                let allowed = if wanted {
+                    format!("a {} fault needs it", f.kind)
+                } else {
+                    format!("not a key of a {} fault", f.kind)
+                };
+                return Err(c.fail(
+                    &key(name),
+                    if given { "given" } else { "missing" },
+                    &allowed,
+                ));
+            }
+        }
+        if f.axis >= axes {
+            return Err(c.fail(
+                &key("axis"),
+                f.axis,
+                &format!("must be an axis index, 0 to {}", axes - 1),
+            ));
+        }
+        let at_ns = match (f.at_s, f.at_cycle) {
+            (Some(s), None) => (c.range(&key("at_s"), s, 0.0, true, 1e6)? * 1e9).round() as u64,
+            (None, Some(k)) if k <= 1_000_000_000 => (k as f64 * period_s * 1e9).round() as u64,
+            (None, Some(k)) => return Err(c.fail(&key("at_cycle"), k, "must be at most 1e9")),
+            _ => {
+                return Err(c.fail(
+                    &key("at_s"),
+                    if f.at_s.is_some() {
+                        "given with at_cycle"
+                    } else {
+                        "missing"
+                    },
+                    "exactly one of at_s and at_cycle",
+                ));
+            }
+        };
+        let duration_ns = match f.duration_s {
+            Some(d) => (c.range(&key("duration_s"), d, 0.0, false, 1e6)? * 1e9).round() as u64,
+            None => u64::MAX,
+        };
+        let kind = match f.kind.as_str() {
+            "encoder_jump" => {
+                let k = f.counts.unwrap_or_default();
+                if k.fract() != 0.0 || k == 0.0 || k.abs() > 2_147_483_647.0 {
+                    return Err(c.fail(
+                        &key("counts"),
+                        k,
+                        "must be a whole number of counts, not 0, within ±2147483647",
+                    ));
+                }
+                FaultKind::EncoderJump { counts: k as i64 }
+            }
+            "encoder_frozen" => FaultKind::EncoderFrozen,
+            "noise_burst" => FaultKind::NoiseBurst {
+                counts: c.range(
+                    &key("counts"),
+                    f.counts.unwrap_or_default(),
+                    0.0,
+                    false,
+                    1e6,
+                )?,
+            },
+            "torque_step" => FaultKind::TorqueStep {
+                value: c.range(&key("value"), f.value.unwrap_or_default(), -1e6, false, 1e6)?,
+            },
+            "device_error" => FaultKind::DeviceError,
+            "feedback_dropped" => FaultKind::FeedbackDropped,
+            "feedback_delayed" => FaultKind::FeedbackDelayed {
+                delay_ns: (c.range(
+                    &key("delay_ms"),
+                    f.delay_ms.unwrap_or_default(),
+                    0.0,
+                    false,
+                    1e4,
+                )? * 1e6)
+                    .round() as u64,
+            },
+            _ => FaultKind::Kill,
+        };
+        out.push(ScheduledFault {
+            kind,
+            axis: f.axis,
+            at_ns,
+            duration_ns,
+        });
+    }
+    Ok(out)
 }

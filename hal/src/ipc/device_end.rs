@@ -46,6 +46,18 @@ impl ServeSettings {
     }
 }
 
+/// What the serve loop does with one answer, as a [`DeviceEnd::serve_with`] hook
+/// decides (fault drills: a drive that goes silent, answers late, or dies).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Answer {
+    /// Send it.
+    Send,
+    /// Do not send it (the command was applied: a lost answer).
+    Withhold,
+    /// Send it this many ns late (the serve loop waits: a drive that falls behind).
+    Delay(u64),
+}
+
 /// What a [`DeviceEnd::serve`] run did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ServeReport {
@@ -152,6 +164,23 @@ impl DeviceEnd {
         estop: &AtomicBool,
         on_event: &mut dyn FnMut(&DriveEvent),
     ) -> Result<ServeReport, HalError> {
+        self.serve_with(server, settings, stop, estop, on_event, &mut |_| {
+            Answer::Send
+        })
+    }
+
+    /// [`serve`](Self::serve), with `answer` deciding for every command's feedback
+    /// whether it is sent, withheld or delayed (it sees the command). For fault drills;
+    /// allocation-free as long as `answer` is.
+    pub fn serve_with<D: DriveDevice>(
+        &mut self,
+        server: &mut DriveServer<D>,
+        settings: &ServeSettings,
+        stop: &AtomicBool,
+        estop: &AtomicBool,
+        on_event: &mut dyn FnMut(&DriveEvent),
+        answer: &mut dyn FnMut(&DriveCommand) -> Answer,
+    ) -> Result<ServeReport, HalError> {
         let mut report = ServeReport::default();
         let base = Instant::now();
         let base_ns = monotonic_ns();
@@ -187,7 +216,14 @@ impl DeviceEnd {
                 Some(Incoming::Cycle(command)) => {
                     report.commands += 1;
                     let feedback = server.on_command(&command, now_ns);
-                    self.send(&feedback)
+                    match answer(&command) {
+                        Answer::Send => self.send(&feedback),
+                        Answer::Withhold => Ok(true),
+                        Answer::Delay(ns) => {
+                            crate::clock::sleep_until_ns(monotonic_ns() + ns);
+                            self.send(&feedback)
+                        }
+                    }
                 }
             };
             if let Err(e) = sent {

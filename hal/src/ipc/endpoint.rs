@@ -79,6 +79,9 @@ where
     session_in: Rx<SIn>,
     notifier: Notifier<Service>,
     listener: Listener<Service>,
+    /// The listener's socket, for `ppoll` (valid while `listener` lives: it is never
+    /// used after the endpoint is dropped).
+    listener_fd: i32,
     _out_event: event::PortFactory<Service>,
     _in_event: event::PortFactory<Service>,
     node: Node<Service>,
@@ -323,6 +326,11 @@ where
                 port: "listener",
                 reason: format!("{e:?}"),
             })?;
+        // SAFETY: the descriptor is only read, never closed, and only while `listener`
+        // (owned by the same struct) lives.
+        let listener_fd = unsafe {
+            iceoryx2::prelude::FileDescriptorBased::file_descriptor(&listener).native_handle()
+        };
         Ok(Self {
             out,
             inp,
@@ -330,6 +338,7 @@ where
             session_in,
             notifier,
             listener,
+            listener_fd,
             _out_event: out_event,
             _in_event: in_event,
             node,
@@ -383,22 +392,43 @@ where
         if now >= deadline {
             return Ok(());
         }
-        // iceoryx2 0.10 hands the timeout to SO_RCVTIMEO as a timeval, truncated to µs:
-        // under 1 µs it becomes 0, which the kernel reads as "wait for ever", and a short
-        // one sleeps a whole timer tick (ms). So what is left under SHORTEST_BLOCK is not
-        // slept: the caller's loop polls it away.
+        // Not the listener's own timed wait: iceoryx2 0.10 hands its timeout to
+        // SO_RCVTIMEO, which the kernel counts in timer ticks (a 5 ms wait took 11 ms
+        // here) and reads a timeout truncated to 0 µs as "for ever". `ppoll` on the
+        // listener's socket sleeps on a high-resolution timer; the notification is then
+        // taken without blocking. What is left under SHORTEST_BLOCK is polled away by
+        // the caller's loop.
         let timeout = deadline - now;
         if timeout < SHORTEST_BLOCK {
             core::hint::spin_loop();
             return Ok(());
         }
-        match self.listener.timed_wait(|_| {}, timeout) {
-            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
-            Err(_) => Err(HalError::new(
+        let mut fd = libc::pollfd {
+            fd: self.listener_fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+        let n = unsafe { libc::ppoll(&mut fd, 1, &ts, core::ptr::null()) };
+        if n < 0 && std::io::Error::last_os_error().raw_os_error() != Some(libc::EINTR) {
+            return Err(HalError::new(
                 ErrorKind::Transport,
                 "cannot wait on the event",
-            )),
+            ));
         }
+        if n > 0 {
+            match self.listener.try_wait(|_| {}) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(_) => {
+                    return Err(HalError::new(ErrorKind::Transport, "cannot take the event"));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Consumes notifications already received, so that the next block waits for a

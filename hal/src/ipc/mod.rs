@@ -61,7 +61,7 @@ use iceoryx2::config::Config;
 use iceoryx2::prelude::{FileName, SemanticString as _};
 
 pub use controller_end::ControllerEnd;
-pub use device_end::{DeviceEnd, Pacing, Received, ServeReport, ServeSettings};
+pub use device_end::{Answer, DeviceEnd, Pacing, Received, ServeReport, ServeSettings};
 
 /// Where and how the two ends meet. Both ends must use the same prefix.
 #[derive(Debug, Clone, PartialEq)]
