@@ -1,0 +1,478 @@
+//! Every row of the fault table (docs/reliability.md), drilled with the real binaries:
+//! `controller --backend iceoryx2 --spawn-plant` with a fault scheduled in plant-sim
+//! (`[[plant.fault]]`, given with `--set`, so the child drive gets it too). Each test
+//! checks the documented reaction, the cycle it comes in, the drive's lifecycle (its
+//! safe output), the latched cause in the summary and the recording, and, for the
+//! transient faults, that tracking recovers against a clean run of the same preset.
+//!
+//! Lockstep runs are deterministic, so their cycles are exact; the real-time drills
+//! (lost and late answers) bound what they must with margins a stalled VM keeps.
+//! Build the binaries first (see `tdc_tests::bins`).
+
+use std::path::PathBuf;
+
+use hal::ipc::IpcConfig;
+use tdc_tests::bins;
+use tdc_tests::rig::{shm_files, unique_prefix};
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tdc-faults-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    dir.join(name)
+}
+
+/// One recorded cycle of the pendulum's CSV.
+#[derive(Debug, Clone)]
+struct Row {
+    cycle: u64,
+    t_s: f64,
+    error: f64,
+    exchange_ns: Option<u64>,
+    state: String,
+}
+
+/// What a drill left: exit code, the controller's and the drive's log (one stream),
+/// the summary, the rows and the transition lines of the recording.
+struct Drill {
+    code: Option<i32>,
+    log: String,
+    json: serde_json::Value,
+    rows: Vec<Row>,
+    transitions: Vec<String>,
+}
+
+impl Drill {
+    /// The largest |e| over `[from, to)` s.
+    fn max_error(&self, from: f64, to: f64) -> f64 {
+        self.rows
+            .iter()
+            .filter(|r| r.t_s >= from && r.t_s < to)
+            .map(|r| r.error.abs())
+            .fold(0.0, f64::max)
+    }
+
+    /// The drive's lifecycle hooks, in order (`configure`, `activate`, …).
+    fn hooks(&self) -> Vec<String> {
+        self.log
+            .lines()
+            .filter_map(|l| l.split("lifecycle: ").nth(1))
+            .map(|h| h.split(" controller=").next().unwrap_or(h).trim().to_owned())
+            .collect()
+    }
+
+    fn latched(&self) -> &str {
+        self.json["supervisor"]["latched"].as_str().unwrap_or("")
+    }
+}
+
+/// Runs the pendulum for `duration_s` with `faults` (a TOML array of inline tables,
+/// or "" for none) in `mode`, the drive a child process on a prefix of its own.
+fn drill(name: &str, faults: &str, mode: &str, duration_s: &str) -> Drill {
+    let prefix = unique_prefix(&format!("fault-{name}"));
+    let record = tmp(&format!("{name}.csv"));
+    let summary = tmp(&format!("{name}.json"));
+    let mut cmd = bins::controller();
+    cmd.args(["--backend", "iceoryx2", "--spawn-plant"])
+        .args(["--service-prefix", &prefix])
+        .args(["--mode", mode, "--duration-s", duration_s])
+        .args(["--set", "runtime.allow_degraded=true"]);
+    if !faults.is_empty() {
+        cmd.args(["--set", &format!("plant.fault=[{faults}]")]);
+    }
+    let out = cmd
+        .arg("--record")
+        .arg(&record)
+        .arg("--summary-json")
+        .arg(&summary)
+        .output()
+        .expect("controller");
+    let log = bins::plain(&String::from_utf8_lossy(&out.stderr));
+    let json = tdc_tests::summary_json(&summary);
+    let text = std::fs::read_to_string(&record).expect("recording");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let (err, exchange, state) = (
+        col("joint1_err").expect("err column"),
+        col("exchange_ns"),
+        col("state").expect("state column"),
+    );
+    let mut rows = Vec::new();
+    let mut transitions = Vec::new();
+    for l in lines {
+        if let Some(t) = l.strip_prefix("# transition ") {
+            transitions.push(t.to_owned());
+            continue;
+        }
+        let f: Vec<&str> = l.split(',').collect();
+        rows.push(Row {
+            cycle: f[1].parse().expect("cycle"),
+            t_s: f[2].parse().expect("t_s"),
+            error: f[err].parse().expect("err"),
+            exchange_ns: exchange.map(|c| f[c].parse().expect("exchange_ns")),
+            state: f[state].to_owned(),
+        });
+    }
+    // Whatever happened to the drive, nothing of the prefix is left behind.
+    assert_eq!(
+        shm_files(&IpcConfig::new(&prefix).file_prefix()),
+        Vec::<String>::new(),
+        "{name}: files left in /dev/shm"
+    );
+    Drill {
+        code: out.status.code(),
+        log,
+        json,
+        rows,
+        transitions,
+    }
+}
+
+/// The drive went through its session and ended in its safe output by the disabling
+/// command (`deactivate`), with no fault of its own.
+fn disabled_cleanly(d: &Drill) {
+    assert_eq!(
+        d.hooks(),
+        ["configure", "activate", "deactivate", "shutdown"],
+        "{}",
+        d.log
+    );
+}
+
+#[test]
+fn an_encoder_jump_is_refused_before_the_next_command_with_the_safe_output() {
+    // 2000 counts (0.0128 rad) in one period against feedback_step_max's default of
+    // 2·v_max·L + 16 counts = 0.0012 rad. The jump is in the feedback read at
+    // t = 2.000 s, which answers cycle 1999: cycle 2000 sees it and sends nothing.
+    let d = drill(
+        "jump",
+        r#"{kind="encoder_jump", at_s=2.0, counts=2000}"#,
+        "lockstep",
+        "4",
+    );
+    assert_eq!(d.code, Some(2), "a fault\n{}", d.log);
+    assert_eq!(d.json["ending"], "fault");
+    let trip = &d.json["trip"];
+    assert_eq!(trip["limit"], "feedback_step_max", "{}", d.json);
+    assert_eq!(trip["cycle"], 2000);
+    assert_eq!(trip["reaction"], "immediate safe output");
+    assert!(trip["value"].as_f64().expect("value") > 0.012);
+    assert_eq!(d.json["supervisor"]["state"], "faulted");
+    assert!(d.latched().contains("feedback_step_max"), "{}", d.json);
+    let last = d.rows.last().expect("rows");
+    assert_eq!(
+        (last.cycle, last.state.as_str()),
+        (1999, "enabled"),
+        "nothing recorded as sent in the cycle that tripped"
+    );
+    assert!(
+        d.transitions
+            .last()
+            .is_some_and(|t| t.starts_with("cycle=2000 t_s=2 enabled -> faulted: envelope: axis 0 feedback_step_max")),
+        "{:?}",
+        d.transitions
+    );
+    disabled_cleanly(&d);
+}
+
+#[test]
+fn a_frozen_encoder_is_a_stall_within_its_50_ms() {
+    // The counts stop at t = 2 s while the pendulum moves: the law's command runs to its
+    // limit with the position still. Following error alone would wait 0.185 s and then
+    // begin a controlled stop it could not finish; the stall monitor ends it first.
+    let d = drill(
+        "frozen",
+        r#"{kind="encoder_frozen", at_s=2.0, duration_s=2.0}"#,
+        "lockstep",
+        "4",
+    );
+    assert_eq!(d.code, Some(2), "{}", d.log);
+    let trip = &d.json["trip"];
+    assert_eq!(
+        trip["limit"], "the command at its limit with the position still (s)",
+        "{}",
+        d.json
+    );
+    assert_eq!(trip["reaction"], "immediate safe output");
+    let cycle = trip["cycle"].as_u64().expect("cycle");
+    assert!(
+        (2000..=2000 + 50 + 20).contains(&cycle),
+        "stalled at cycle {cycle}: within 50 ms of saturating"
+    );
+    assert!(d.latched().contains("position still"), "{}", d.json);
+    disabled_cleanly(&d);
+}
+
+#[test]
+fn a_noise_burst_and_a_torque_step_are_ridden_through_and_tracking_recovers() {
+    let clean = drill("clean", "", "lockstep", "4");
+    assert_eq!(clean.code, Some(0), "{}", clean.log);
+    for (name, fault, window) in [
+        (
+            "noise",
+            r#"{kind="noise_burst", at_s=2.0, duration_s=0.5, counts=5}"#,
+            (2.0, 2.5),
+        ),
+        (
+            "torque",
+            r#"{kind="torque_step", at_s=2.0, duration_s=1.0, value=5.0}"#,
+            (2.0, 2.5),
+        ),
+    ] {
+        let d = drill(name, fault, "lockstep", "4");
+        assert_eq!(d.code, Some(0), "{name}: completes\n{}", d.log);
+        assert_eq!(d.json["ending"], "completed");
+        assert_eq!(d.json["supervisor"]["state"], "disabled");
+        let (during, calm) = (
+            d.max_error(window.0, window.1),
+            clean.max_error(window.0, window.1),
+        );
+        assert!(
+            during > 4.0 * calm,
+            "{name}: the fault shows in the error ({during} against {calm} clean)"
+        );
+        // Half a second after it has ended, tracking is as good as the clean run's.
+        let (after, clean_after) = (d.max_error(3.5, 4.0), clean.max_error(3.5, 4.0));
+        assert!(
+            after <= 2.0 * clean_after,
+            "{name}: tracking recovers ({after} against {clean_after} clean)"
+        );
+        disabled_cleanly(&d);
+    }
+}
+
+#[test]
+fn a_device_error_stops_the_controller_within_one_cycle_naming_axis_and_reason() {
+    // The arm's joint 2 encoder read fails from t = 2 s: the answer to cycle 1999
+    // carries the device error; the drive has safe-stopped itself.
+    let prefix = unique_prefix("fault-device");
+    let record = tmp("device.csv");
+    let summary = tmp("device.json");
+    let out = bins::controller()
+        .args(["--preset", "faraman-at2", "--backend", "iceoryx2", "--spawn-plant"])
+        .args(["--service-prefix", &prefix])
+        .args([
+            "--set",
+            r#"plant.fault=[{kind="device_error", axis=1, at_s=2.0}]"#,
+        ])
+        .arg("--record")
+        .arg(&record)
+        .arg("--summary-json")
+        .arg(&summary)
+        .output()
+        .expect("controller");
+    let log = bins::plain(&String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(2), "a fault\n{log}");
+    let json = tdc_tests::summary_json(&summary);
+    assert_eq!(json["ending"], "fault", "{json}");
+    assert!(
+        log.contains(
+            "error: cycle 1999: drive fault: device (axis 1: encoder: injected read failure)"
+        ),
+        "{log}"
+    );
+    assert!(
+        json["supervisor"]["latched"]
+            .as_str()
+            .is_some_and(|r| r.contains("axis 1: encoder: injected read failure")),
+        "{json}"
+    );
+    let text = std::fs::read_to_string(&record).expect("recording");
+    let last = text
+        .lines()
+        .rfind(|l| !l.starts_with('#'))
+        .expect("rows");
+    assert!(last.starts_with("2000,1999,1.999"), "{last}");
+    assert!(last.ends_with(",faulted"), "{last}");
+    let hooks: Vec<&str> = log
+        .lines()
+        .filter_map(|l| l.split("lifecycle: ").nth(1))
+        .map(|h| h.split(" controller=").next().unwrap_or(h).trim())
+        .collect();
+    assert_eq!(
+        hooks,
+        [
+            "configure",
+            "activate",
+            "error: axis 1: encoder: injected read failure",
+            "safe stop (device)",
+            "shutdown"
+        ],
+        "{log}"
+    );
+    assert_eq!(
+        shm_files(&IpcConfig::new(&prefix).file_prefix()),
+        Vec::<String>::new()
+    );
+}
+
+#[test]
+fn lost_or_late_answers_in_real_time_end_within_the_feedback_deadline() {
+    // Answers withheld for 50 ms, or sent 8 ms late (past the 5 ms deadline), from
+    // t = 1 s: the cycle that waits for one fails within the deadline (not the 1 s
+    // lockstep timeout; the bound is loose for a VM that pauses), and the drive has
+    // taken the disabling command all the same (answers were withheld, commands not).
+    for (name, fault) in [
+        (
+            "dropped",
+            r#"{kind="feedback_dropped", at_s=1.0, duration_s=0.05}"#,
+        ),
+        (
+            "late",
+            r#"{kind="feedback_delayed", at_s=1.0, duration_s=0.1, delay_ms=8}"#,
+        ),
+    ] {
+        let d = drill(name, fault, "realtime", "3");
+        assert_eq!(d.code, Some(1), "{name}\n{}", d.log);
+        assert_eq!(d.json["ending"], "error");
+        assert!(
+            d.latched()
+                .contains("drive exchange failed: timeout: the drive did not answer in time"),
+            "{name}: {}",
+            d.json
+        );
+        let failed = d.rows.last().expect("rows");
+        assert_eq!(failed.state, "faulted", "{name}: the failed cycle is recorded");
+        assert!(failed.t_s >= 1.0, "{name}: failed at {}", failed.t_s);
+        let waited = failed.exchange_ns.expect("timing columns");
+        assert!(
+            (5_000_000..200_000_000).contains(&waited),
+            "{name}: waited {waited} ns for the answer"
+        );
+        disabled_cleanly(&d);
+    }
+}
+
+#[test]
+fn answers_late_within_the_deadline_are_overruns_and_tracking_recovers() {
+    // 2.5 ms late for 100 ms from t = 2 s: each late cycle overruns its period and the
+    // loop skips to the next free deadline (runtime.overrun = "skip"); the run goes on.
+    let d = drill(
+        "late-ok",
+        r#"{kind="feedback_delayed", at_s=2.0, duration_s=0.1, delay_ms=2.5}"#,
+        "realtime",
+        "4",
+    );
+    assert_eq!(d.code, Some(0), "{}", d.log);
+    assert_eq!(d.json["ending"], "completed");
+    let overruns = d.json["timing"]["overruns"].as_u64().expect("overruns");
+    assert!(
+        overruns >= 10,
+        "{overruns} overruns: the late answers are counted"
+    );
+    let late = d
+        .rows
+        .iter()
+        .filter(|r| r.exchange_ns.is_some_and(|ns| ns >= 2_500_000))
+        .count();
+    assert!(late >= 10, "{late} exchanges took the 2.5 ms delay");
+    assert!(
+        d.max_error(3.5, 4.0) < 5e-5,
+        "tracking recovers: {} rad",
+        d.max_error(3.5, 4.0)
+    );
+    disabled_cleanly(&d);
+}
+
+#[test]
+fn a_drive_that_dies_is_gone_at_the_next_cycle_and_leaves_nothing_behind() {
+    // plant-sim SIGKILLs itself when the command stamped 1 s arrives: no answer, no
+    // shutdown, its iceoryx2 resources left for the survivors to clean.
+    let d = drill("kill", r#"{kind="kill", at_s=1.0}"#, "lockstep", "3");
+    assert_eq!(d.code, Some(1), "{}", d.log);
+    assert_eq!(d.json["ending"], "error");
+    assert!(
+        d.latched().contains("drive exchange failed: drive gone"),
+        "{}",
+        d.json
+    );
+    let failed = d.rows.last().expect("rows");
+    assert_eq!((failed.cycle, failed.state.as_str()), (1000, "faulted"));
+    assert_eq!(
+        d.hooks(),
+        ["configure", "activate"],
+        "the drive died without a word\n{}",
+        d.log
+    );
+}
+
+#[test]
+fn ctrl_c_begins_a_controlled_stop_that_ends_at_rest_then_disabled() {
+    // SIGINT after the loop has run a while: the reference decelerates to rest at
+    // acceleration_max (velocity continuous), is held 0.1 s, then the drive is
+    // disabled; the run is `interrupted` (130), the supervisor `disabled`, not faulted.
+    let prefix = unique_prefix("fault-ctrl-c");
+    let record = tmp("ctrl-c.csv");
+    let summary = tmp("ctrl-c.json");
+    let mut run = bins::Running::spawn(
+        bins::controller()
+            .args(["--backend", "iceoryx2", "--spawn-plant"])
+            .args(["--service-prefix", &prefix])
+            .args(["--mode", "realtime", "--duration-s", "30"])
+            .args(["--set", "runtime.allow_degraded=true"])
+            .arg("--record")
+            .arg(&record)
+            .arg("--summary-json")
+            .arg(&summary),
+    );
+    run.wait_for_line("session agreed", std::time::Duration::from_secs(60));
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    run.signal(bins::SIGINT);
+    let (status, _, log) = run.finish();
+    assert_eq!(status.code(), Some(130), "{log}");
+    let json = tdc_tests::summary_json(&summary);
+    assert_eq!(json["ending"], "interrupted");
+    assert_eq!(json["supervisor"]["state"], "disabled", "{json}");
+    let causes: Vec<&str> = json["supervisor"]["transitions"]
+        .as_array()
+        .expect("transitions")
+        .iter()
+        .map(|t| t["cause"].as_str().expect("cause"))
+        .collect();
+    assert_eq!(
+        causes[2..],
+        ["stop requested: controlled stop", "at rest: drive disabled"],
+        "{json}"
+    );
+    // The recorded reference: from the stop on, speed changes by at most a_max·L per
+    // period and ends at rest.
+    let text = std::fs::read_to_string(&record).expect("recording");
+    let refs: Vec<(String, f64)> = text
+        .lines()
+        .skip(1)
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f.last().expect("state").to_string(),
+                f[3].parse().expect("ref"),
+            )
+        })
+        .collect();
+    let first_stop = refs
+        .iter()
+        .position(|r| r.0 == "stopping")
+        .expect("stopping recorded");
+    let a_max = 2.0 * 0.174_532_925_199_432_95 * (std::f64::consts::FRAC_PI_2).powi(2);
+    let vel: Vec<f64> = refs[first_stop - 1..]
+        .windows(2)
+        .map(|w| (w[1].1 - w[0].1) / 1e-3)
+        .collect();
+    for w in vel.windows(2) {
+        assert!(
+            (w[1] - w[0]).abs() <= a_max * 1e-3 * 1.0001 + 1e-9,
+            "speed changes by {} in one period (a_max·L = {})",
+            w[1] - w[0],
+            a_max * 1e-3
+        );
+    }
+    assert!(vel.last().expect("v").abs() < 1e-9, "at rest at the end");
+    assert!(
+        log.contains("lifecycle: deactivate"),
+        "the drive disabled\n{log}"
+    );
+    assert_eq!(
+        shm_files(&IpcConfig::new(&prefix).file_prefix()),
+        Vec::<String>::new()
+    );
+}
