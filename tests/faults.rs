@@ -56,7 +56,13 @@ impl Drill {
         self.log
             .lines()
             .filter_map(|l| l.split("lifecycle: ").nth(1))
-            .map(|h| h.split(" controller=").next().unwrap_or(h).trim().to_owned())
+            .map(|h| {
+                h.split(" controller=")
+                    .next()
+                    .unwrap_or(h)
+                    .trim()
+                    .to_owned()
+            })
             .collect()
     }
 
@@ -166,9 +172,9 @@ fn an_encoder_jump_is_refused_before_the_next_command_with_the_safe_output() {
         "nothing recorded as sent in the cycle that tripped"
     );
     assert!(
-        d.transitions
-            .last()
-            .is_some_and(|t| t.starts_with("cycle=2000 t_s=2 enabled -> faulted: envelope: axis 0 feedback_step_max")),
+        d.transitions.last().is_some_and(|t| t.starts_with(
+            "cycle=2000 t_s=2 enabled -> faulted: envelope: axis 0 feedback_step_max"
+        )),
         "{:?}",
         d.transitions
     );
@@ -249,7 +255,13 @@ fn a_device_error_stops_the_controller_within_one_cycle_naming_axis_and_reason()
     let record = tmp("device.csv");
     let summary = tmp("device.json");
     let out = bins::controller()
-        .args(["--preset", "faraman-at2", "--backend", "iceoryx2", "--spawn-plant"])
+        .args([
+            "--preset",
+            "faraman-at2",
+            "--backend",
+            "iceoryx2",
+            "--spawn-plant",
+        ])
         .args(["--service-prefix", &prefix])
         .args([
             "--set",
@@ -278,10 +290,7 @@ fn a_device_error_stops_the_controller_within_one_cycle_naming_axis_and_reason()
         "{json}"
     );
     let text = std::fs::read_to_string(&record).expect("recording");
-    let last = text
-        .lines()
-        .rfind(|l| !l.starts_with('#'))
-        .expect("rows");
+    let last = text.lines().rfind(|l| !l.starts_with('#')).expect("rows");
     assert!(last.starts_with("2000,1999,1.999"), "{last}");
     assert!(last.ends_with(",faulted"), "{last}");
     let hooks: Vec<&str> = log
@@ -332,7 +341,10 @@ fn lost_or_late_answers_in_real_time_end_within_the_feedback_deadline() {
             d.json
         );
         let failed = d.rows.last().expect("rows");
-        assert_eq!(failed.state, "faulted", "{name}: the failed cycle is recorded");
+        assert_eq!(
+            failed.state, "faulted",
+            "{name}: the failed cycle is recorded"
+        );
         assert!(failed.t_s >= 1.0, "{name}: failed at {}", failed.t_s);
         let waited = failed.exchange_ns.expect("timing columns");
         assert!(

@@ -189,3 +189,73 @@ fn bad_command_lines_are_refused_by_name() {
         &["--watchdog-ms -5", "0 to 60000"],
     );
 }
+
+#[test]
+fn a_bad_fault_schedule_is_refused_naming_the_entry_and_key() {
+    let f = |entry: &str| format!("plant.fault=[{entry}]");
+    let cases: [(&str, &[&str]); 7] = [
+        (
+            r#"{kind="teleport", at_s=1}"#,
+            &["plant.fault[0].kind", "\"teleport\"", "encoder_jump"],
+        ),
+        (
+            r#"{kind="encoder_frozen", at_s=1}"#,
+            &["plant.fault[0].duration_s", "missing", "needs it"],
+        ),
+        (
+            r#"{kind="kill", at_s=1, counts=3}"#,
+            &["plant.fault[0].counts", "not a key of a kill fault"],
+        ),
+        (
+            r#"{kind="kill", at_s=1, at_cycle=1000}"#,
+            &["plant.fault[0].at_s", "exactly one of at_s and at_cycle"],
+        ),
+        (
+            r#"{kind="encoder_jump", at_s=1, counts=2.5}"#,
+            &["plant.fault[0].counts", "2.5", "whole number"],
+        ),
+        (
+            r#"{kind="device_error", axis=3, at_s=1}"#,
+            &["plant.fault[0].axis", "3", "0 to 0"],
+        ),
+        (
+            r#"{kind="feedback_delayed", at_s=-1, duration_s=1, delay_ms=2}"#,
+            &["plant.fault[0].at_s", "-1"],
+        ),
+    ];
+    for (entry, parts) in cases {
+        assert_mentions(&load_err("pendulum", &[&f(entry)]), parts);
+    }
+    let nine = vec![r#"{kind="kill", at_s=1}"#; 9].join(",");
+    assert_mentions(
+        &load_err("pendulum", &[&f(&nine)]),
+        &["plant.fault", "9 entries", "at most 8"],
+    );
+    // A good one loads, on the drive's clock.
+    let p = tdc_tests::preset(
+        "pendulum",
+        &[&f(
+            r#"{kind="noise_burst", at_cycle=1500, duration_s=0.5, counts=3}"#,
+        )],
+    );
+    let fault = p.plant.faults.iter().next().expect("one fault");
+    assert_eq!(
+        (fault.at_ns, fault.duration_ns),
+        (1_500_000_000, 500_000_000)
+    );
+    assert_eq!(fault.kind, config::FaultKind::NoiseBurst { counts: 3.0 });
+}
+
+#[test]
+fn a_transport_fault_is_refused_by_the_in_process_backend() {
+    let out = tdc_tests::bins::controller()
+        .args(["--set", r#"plant.fault=[{kind="kill", at_s=1}]"#])
+        .output()
+        .expect("controller");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("plant.fault[0].kind = kill: a transport fault needs a drive process"),
+        "{err}"
+    );
+}
