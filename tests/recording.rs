@@ -247,6 +247,79 @@ mod failures {
     }
 
     #[test]
+    fn a_full_tmpfs_ends_the_run_at_once_with_the_rows_before_it_whole() {
+        // A 256 KiB tmpfs in a private mount namespace (root; CI is): the recording
+        // fills it within seconds of a 600 s run; the summary goes to a disk with room.
+        for mode in ["lockstep", "realtime"] {
+            let mnt = dir().join(format!("tmpfs-{mode}"));
+            std::fs::create_dir_all(&mnt).expect("mount point");
+            let summary = dir().join(format!("tmpfs-{mode}.json"));
+            let copy = dir().join(format!("tmpfs-{mode}.csv"));
+            let out = std::process::Command::new("unshare")
+                .args(["--mount", "--propagation", "private", "sh", "-c"])
+                .arg(
+                    r#"mount -t tmpfs -o size=256k tmpfs "$1" || exit 99
+                       "$2" --mode "$5" --duration-s 600 --record "$1/full.csv" \
+                           --set runtime.allow_degraded=true --summary-json "$3"
+                       rc=$?; cp "$1/full.csv" "$4"; exit $rc"#,
+                )
+                .arg("sh")
+                .arg(&mnt)
+                .arg(bins::bin("controller"))
+                .arg(&summary)
+                .arg(&copy)
+                .arg(mode)
+                .env("NO_COLOR", "1")
+                .output()
+                .expect("unshare (util-linux)");
+            let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+            assert_ne!(
+                out.status.code(),
+                Some(99),
+                "mounting a tmpfs needs root and unshare -m\n{err}"
+            );
+            assert_eq!(out.status.code(), Some(1), "{mode}: an error\n{err}");
+            assert!(err.contains("full.csv: recording failed:"), "{mode}\n{err}");
+            let json = tdc_tests::summary_json(&summary);
+            assert_eq!(json["ending"], "error", "{json}");
+            assert!(
+                json["recording"]["error"]
+                    .as_str()
+                    .is_some_and(|e| e.contains("No space left")),
+                "{json}"
+            );
+            // What reached the disk: whole rows 1, 2, 3… (the last line may be cut where
+            // the disk filled), and the run stopped soon after: in real time within a
+            // second of cycles of the rows kept; in lockstep (300k cycles/s) at the
+            // writer's next flush, 100 ms on, long before the 600 s (600k cycles) end.
+            let text = String::from_utf8_lossy(&std::fs::read(&copy).expect("copy")).into_owned();
+            let lines: Vec<&str> = text
+                .lines()
+                .skip(1)
+                .filter(|l| !l.starts_with('#'))
+                .collect();
+            let width = text.lines().next().expect("header").split(',').count();
+            let whole: Vec<&str> = lines[..lines.len() - 1].to_vec();
+            assert!(whole.len() > 500, "{mode}: {} rows kept", whole.len());
+            for (i, row) in whole.iter().enumerate() {
+                let f: Vec<&str> = row.split(',').collect();
+                assert_eq!(f.len(), width, "{mode}: row {} cut: {row}", i + 1);
+                assert_eq!(f[0].parse::<usize>().ok(), Some(i + 1), "{mode}: in order");
+            }
+            let cycles = json["cycles"].as_u64().expect("cycles");
+            let bound = match mode {
+                "realtime" => whole.len() as u64 + 1000,
+                _ => 100_000,
+            };
+            assert!(
+                cycles < bound,
+                "{mode}: {cycles} cycles ran, {} rows kept",
+                whole.len()
+            );
+        }
+    }
+
+    #[test]
     fn the_recording_and_the_summary_may_not_be_one_file() {
         let path = dir().join("same.csv");
         let other = dir().join(".").join("same.csv");
