@@ -5,8 +5,9 @@
 # spent polling per cycle, from plant-sim's "stopped" log line.
 #
 # usage: scripts/bench-exchange.sh [DURATION_S=20] [BIN_DIR=target/release]
-# Needs root (SCHED_FIFO, mlockall). The drive watchdog is off (runtime.watchdog_ms = 0):
-# this VM's hypervisor pauses would otherwise end runs on FAULT_WATCHDOG (rightly).
+# Needs root (SCHED_FIFO, mlockall). The drive watchdog is off (runtime.watchdog_ms = 0)
+# and the controller's feedback deadline 1 s: this VM's hypervisor pauses would otherwise
+# end runs on FAULT_WATCHDOG or a feedback timeout (rightly).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 duration=${1:-20}
@@ -14,7 +15,7 @@ bin=${2:-target/release}
 out=out/bench-exchange
 mkdir -p "$out"
 common=(--preset faraman-at2 --mode realtime --duration-s "$duration"
-        --set runtime.watchdog_ms=0)
+        --set runtime.watchdog_ms=0 --set runtime.feedback_deadline_ms=1000)
 # CTL_CPU / DRIVE_CPU pin the controller's loop (both runs) and plant-sim's serving thread.
 drive_pin=()
 if [ -n "${CTL_CPU:-}" ]; then common+=(--set runtime.cpu="$CTL_CPU"); fi
@@ -29,6 +30,7 @@ if [ -n "${WAKE_EARLY_US:-}" ]; then wake=(--wake-early-us "$WAKE_EARLY_US"); fi
 RUST_LOG=info NO_COLOR=1 "$bin/plant-sim" --preset faraman-at2 --mode realtime \
     --set runtime.watchdog_ms=0 --service-prefix "$prefix" "${wake[@]}" "${drive_pin[@]}" 2> "$out/iceoryx2.log" &
 plant=$!
+trap 'kill -INT "$plant" 2>/dev/null || true' EXIT
 RUST_LOG=info "$bin/controller" "${common[@]}" --backend iceoryx2 \
     --service-prefix "$prefix" --summary-json "$out/iceoryx2.json" > /dev/null 2>> "$out/iceoryx2.log"
 kill -INT "$plant"; wait "$plant" || true

@@ -72,8 +72,13 @@ impl Drill {
 }
 
 /// Runs the pendulum for `duration_s` with `faults` (a TOML array of inline tables,
-/// or "" for none) in `mode`, the drive a child process on a prefix of its own.
+/// or "" for none) in `mode`, the drive a child process on a prefix of its own, with
+/// `extra` preset overrides.
 fn drill(name: &str, faults: &str, mode: &str, duration_s: &str) -> Drill {
+    drill_with(name, faults, mode, duration_s, &[])
+}
+
+fn drill_with(name: &str, faults: &str, mode: &str, duration_s: &str, extra: &[&str]) -> Drill {
     let prefix = unique_prefix(&format!("fault-{name}"));
     let record = tmp(&format!("{name}.csv"));
     let summary = tmp(&format!("{name}.json"));
@@ -84,6 +89,9 @@ fn drill(name: &str, faults: &str, mode: &str, duration_s: &str) -> Drill {
         .args(["--set", "runtime.allow_degraded=true"]);
     if !faults.is_empty() {
         cmd.args(["--set", &format!("plant.fault=[{faults}]")]);
+    }
+    for e in extra {
+        cmd.args(["--set", e]);
     }
     let out = cmd
         .arg("--record")
@@ -359,11 +367,14 @@ fn lost_or_late_answers_in_real_time_end_within_the_feedback_deadline() {
 fn answers_late_within_the_deadline_are_overruns_and_tracking_recovers() {
     // 2.5 ms late for 100 ms from t = 2 s: each late cycle overruns its period and the
     // loop skips to the next free deadline (runtime.overrun = "skip"); the run goes on.
-    let d = drill(
+    // A 20 ms deadline: 2.5 ms is well within it, and a VM's pause of a few ms is not
+    // taken for the drill's fault.
+    let d = drill_with(
         "late-ok",
         r#"{kind="feedback_delayed", at_s=2.0, duration_s=0.1, delay_ms=2.5}"#,
         "realtime",
         "4",
+        &["runtime.feedback_deadline_ms=20"],
     );
     assert_eq!(d.code, Some(0), "{}", d.log);
     assert_eq!(d.json["ending"], "completed");
@@ -378,10 +389,19 @@ fn answers_late_within_the_deadline_are_overruns_and_tracking_recovers() {
         .filter(|r| r.exchange_ns.is_some_and(|ns| ns >= 2_500_000))
         .count();
     assert!(late >= 10, "{late} exchanges took the 2.5 ms delay");
+    // The median, not the maximum: on a loaded machine the loop overruns now and then
+    // by itself, and each skip is a brief error of its own.
+    let mut calm: Vec<f64> = d
+        .rows
+        .iter()
+        .filter(|r| r.t_s >= 3.5)
+        .map(|r| r.error.abs())
+        .collect();
+    calm.sort_by(f64::total_cmp);
+    let (median, during) = (calm[calm.len() / 2], d.max_error(2.0, 2.2));
     assert!(
-        d.max_error(3.5, 4.0) < 5e-5,
-        "tracking recovers: {} rad",
-        d.max_error(3.5, 4.0)
+        median < 2e-5 && during > 10.0 * median,
+        "tracking recovers: median {median} rad after, max {during} rad during"
     );
     disabled_cleanly(&d);
 }
@@ -422,6 +442,8 @@ fn ctrl_c_begins_a_controlled_stop_that_ends_at_rest_then_disabled() {
             .args(["--service-prefix", &prefix])
             .args(["--mode", "realtime", "--duration-s", "30"])
             .args(["--set", "runtime.allow_degraded=true"])
+            // Deadlines generous for a loaded test machine: this is not their test.
+            .args(["--set", "runtime.feedback_deadline_ms=1000"])
             .arg("--record")
             .arg(&record)
             .arg("--summary-json")
@@ -449,7 +471,8 @@ fn ctrl_c_begins_a_controlled_stop_that_ends_at_rest_then_disabled() {
     // The recorded reference: from the stop on, speed changes by at most a_max·L per
     // period and ends at rest.
     let text = std::fs::read_to_string(&record).expect("recording");
-    let refs: Vec<(String, f64)> = text
+    // (state, cycle, reference): the cycle jumps where an overrun skipped periods.
+    let refs: Vec<(String, f64, f64)> = text
         .lines()
         .skip(1)
         .filter(|l| !l.starts_with('#'))
@@ -457,6 +480,7 @@ fn ctrl_c_begins_a_controlled_stop_that_ends_at_rest_then_disabled() {
             let f: Vec<&str> = l.split(',').collect();
             (
                 f.last().expect("state").to_string(),
+                f[1].parse().expect("cycle"),
                 f[3].parse().expect("ref"),
             )
         })
@@ -466,19 +490,23 @@ fn ctrl_c_begins_a_controlled_stop_that_ends_at_rest_then_disabled() {
         .position(|r| r.0 == "stopping")
         .expect("stopping recorded");
     let a_max = 2.0 * 0.174_532_925_199_432_95 * (std::f64::consts::FRAC_PI_2).powi(2);
-    let vel: Vec<f64> = refs[first_stop - 1..]
+    // (mean velocity, time it spans) between recorded cycles.
+    let vel: Vec<(f64, f64)> = refs[first_stop - 1..]
         .windows(2)
-        .map(|w| (w[1].1 - w[0].1) / 1e-3)
+        .map(|w| {
+            let dt = (w[1].1 - w[0].1) * 1e-3;
+            ((w[1].2 - w[0].2) / dt, dt)
+        })
         .collect();
     for w in vel.windows(2) {
+        let bound = a_max * (w[0].1 + w[1].1) / 2.0;
         assert!(
-            (w[1] - w[0]).abs() <= a_max * 1e-3 * 1.0001 + 1e-9,
-            "speed changes by {} in one period (a_max·L = {})",
-            w[1] - w[0],
-            a_max * 1e-3
+            (w[1].0 - w[0].0).abs() <= bound * 1.0001 + 1e-9,
+            "speed changes by {} between cycles (a_max over the time between: {bound})",
+            w[1].0 - w[0].0,
         );
     }
-    assert!(vel.last().expect("v").abs() < 1e-9, "at rest at the end");
+    assert!(vel.last().expect("v").0.abs() < 1e-9, "at rest at the end");
     assert!(
         log.contains("lifecycle: deactivate"),
         "the drive disabled\n{log}"

@@ -226,7 +226,7 @@ fn a_bad_fault_schedule_is_refused_naming_the_entry_and_key() {
     for (entry, parts) in cases {
         assert_mentions(&load_err("pendulum", &[&f(entry)]), parts);
     }
-    let nine = vec![r#"{kind="kill", at_s=1}"#; 9].join(",");
+    let nine = [r#"{kind="kill", at_s=1}"#; 9].join(",");
     assert_mentions(
         &load_err("pendulum", &[&f(&nine)]),
         &["plant.fault", "9 entries", "at most 8"],

@@ -166,6 +166,9 @@ fn realtime_over_iceoryx2_runs_at_the_period() {
                 "runtime.allow_degraded=true",
                 "--set",
                 "runtime.priority=0",
+                // A deadline generous for a loaded test machine (the default is 5 ms).
+                "--set",
+                "runtime.feedback_deadline_ms=1000",
             ])
             .arg("--summary-json")
             .arg(&summary),
@@ -509,14 +512,16 @@ fn plant_sim_serves_a_mock_drive_to_the_end_of_a_run() {
     ]));
     plant.wait_for_line("serving", PATIENCE);
     // The mock does not track like the arm: the envelope is opened wide for it (with
-    // the defaults its following error trips a controlled stop, rightly).
+    // the defaults its following error trips a controlled stop and its position's
+    // jumps with the command trip feedback_step_max, rightly).
     let out = run_ok(
         bins::controller()
             .args(["--backend", "iceoryx2", "--service-prefix", &prefix])
             .args(["--duration-s", "2"])
             .args(["--set", "controller.joint.0.position_min=-3"])
             .args(["--set", "controller.joint.0.position_max=3"])
-            .args(["--set", "controller.joint.0.following_error_max=6"]),
+            .args(["--set", "controller.joint.0.following_error_max=6"])
+            .args(["--set", "controller.joint.0.feedback_step_max=10"]),
     );
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(table.contains("2000 cycles"), "{table}");

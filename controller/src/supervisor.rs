@@ -73,8 +73,6 @@ pub enum Cause {
     EmergencyStop,
     /// A stop was asked for (Ctrl-C, SIGTERM): a controlled stop.
     StopRequest,
-    /// A second stop request during the controlled stop: disable at once.
-    StopNow,
     /// The controlled stop has held every axis at rest.
     AtRest,
     /// Every requested cycle ran; the drive disabled.
@@ -101,7 +99,6 @@ impl core::fmt::Display for Cause {
             Self::Exchange(e) => write!(f, "drive exchange failed: {e}"),
             Self::EmergencyStop => f.write_str("emergency stop"),
             Self::StopRequest => f.write_str("stop requested: controlled stop"),
-            Self::StopNow => f.write_str("second stop request: drive disabled at once"),
             Self::AtRest => f.write_str("at rest: drive disabled"),
             Self::Completed => f.write_str("completed: drive disabled"),
             Self::RecordingFailed => f.write_str("the recording could not be written"),
@@ -312,7 +309,6 @@ pub fn reaction_of(cause: &Cause) -> Option<Reaction> {
         Cause::DriveFault { .. }
         | Cause::Exchange(_)
         | Cause::EmergencyStop
-        | Cause::StopNow
         | Cause::NotEnabled
         | Cause::RecordingFailed
         | Cause::Overrun { .. } => Some(Reaction::SafeOutput),
