@@ -47,6 +47,31 @@ fn law_and_in_process_exchange_allocate_nothing() {
 }
 
 #[test]
+fn following_a_waypoint_plan_allocates_nothing() {
+    // The plan is built (and allocates) before; its evaluation, the path and goal
+    // tolerances and the supervisor's transitions on the way do not.
+    let p = preset("faraman-at2", &[]);
+    let mut ctl = in_process(&p);
+    let mut waypoints = Vec::new();
+    for k in 1..=20 {
+        let mut pos = [0.0; hal::MAX_AXES];
+        let s = 0.02 * (f64::from(k) * 0.7).sin();
+        pos[..3].copy_from_slice(&[s, std::f64::consts::FRAC_PI_4 + s, std::f64::consts::PI - s]);
+        waypoints.push(controller::plan::Waypoint {
+            t_s: f64::from(k),
+            pos,
+            vel: None,
+            acc: None,
+        });
+    }
+    ctl.follow(&waypoints, &["waist", "shoulder", "elbow"])
+        .expect("accepted");
+    let (n, ok) = count(|| (0..20_000).all(|_| ctl.cycle(&NoClock).is_ok()));
+    assert!(ok, "{:?}", ctl.goal());
+    assert_eq!(n, 0, "{n} allocations in 20 000 cycles");
+}
+
+#[test]
 fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
     let p = preset("pendulum", &[]);
     let mut ctl = in_process(&p);

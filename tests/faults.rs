@@ -389,19 +389,24 @@ fn answers_late_within_the_deadline_are_overruns_and_tracking_recovers() {
         .filter(|r| r.exchange_ns.is_some_and(|ns| ns >= 2_500_000))
         .count();
     assert!(late >= 10, "{late} exchanges took the 2.5 ms delay");
-    // The median, not the maximum: on a loaded machine the loop overruns now and then
-    // by itself, and each skip is a brief error of its own.
-    let mut calm: Vec<f64> = d
-        .rows
-        .iter()
-        .filter(|r| r.t_s >= 3.5)
-        .map(|r| r.error.abs())
-        .collect();
-    calm.sort_by(f64::total_cmp);
-    let (median, during) = (calm[calm.len() / 2], d.max_error(2.0, 2.2));
+    // Medians, not maxima, and the run against itself half a period of the sine
+    // earlier (t and t + 2 s see the same |reference|): on a loaded machine the loop
+    // overruns now and then by itself, and each skip is a brief error of its own.
+    let median = |from: f64, to: f64| {
+        let mut e: Vec<f64> = d
+            .rows
+            .iter()
+            .filter(|r| r.t_s >= from && r.t_s < to)
+            .map(|r| r.error.abs())
+            .collect();
+        e.sort_by(f64::total_cmp);
+        e[e.len() / 2]
+    };
+    let (before, after) = (median(1.5, 2.0), median(3.5, 4.0));
+    let during = d.max_error(2.0, 2.2);
     assert!(
-        median < 2e-5 && during > 10.0 * median,
-        "tracking recovers: median {median} rad after, max {during} rad during"
+        during > 10.0 * before && after <= 3.0 * before + 1e-6,
+        "tracking recovers: median {before} rad before, {after} rad after, max {during} rad during"
     );
     disabled_cleanly(&d);
 }

@@ -155,6 +155,8 @@ pub struct ControllerParams {
     pub joint: [JointGains; MAX_AXES],
     /// The motion envelope of each axis.
     pub envelope: [AxisEnvelope; MAX_AXES],
+    /// How long after its last waypoint a trajectory may take to reach its goal, s.
+    pub goal_time_s: f64,
 }
 
 /// The motion envelope of one axis, SI (rad or m, and the command's unit). Checked every
@@ -180,6 +182,10 @@ pub struct AxisEnvelope {
     /// one is an encoder jump. Default: twice `velocity_max` over a period plus 16
     /// encoder counts.
     pub feedback_step_max: f64,
+    /// A waypoint trajectory's path tolerance (|θd − θ| while it runs) and goal
+    /// tolerance (at its end). Defaults: half and a tenth of `following_error_max`.
+    pub path_tolerance: f64,
+    pub goal_tolerance: f64,
 }
 
 impl AxisEnvelope {
@@ -192,6 +198,8 @@ impl AxisEnvelope {
         following_error_max: f64::INFINITY,
         command_slew_per_s: f64::INFINITY,
         feedback_step_max: f64::INFINITY,
+        path_tolerance: f64::INFINITY,
+        goal_tolerance: f64::INFINITY,
     };
 }
 

@@ -65,6 +65,9 @@ pub struct RawController {
     pub law: String,
     /// Optional first-order low-pass of eq. (23)-(24), cut-off in rad/s.
     pub lowpass_cutoff_rad_s: Option<f64>,
+    /// A waypoint trajectory succeeds when every joint is within its `goal_tolerance`
+    /// no later than this long after its last waypoint's time, s (default 1).
+    pub goal_time_s: Option<f64>,
     pub joint: Vec<RawJointGains>,
 }
 
@@ -103,6 +106,12 @@ pub struct RawJointGains {
     /// Largest change of the measured position in one period, rad or m (more is an
     /// encoder jump).
     pub feedback_step_max: Option<f64>,
+    /// A waypoint trajectory's largest |θd − θ| while it runs, rad or m (default half
+    /// of `following_error_max`); more aborts it with a controlled stop.
+    pub path_tolerance: Option<f64>,
+    /// |θd − θ| at its end for it to succeed, rad or m (default a tenth of
+    /// `following_error_max`).
+    pub goal_tolerance: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]

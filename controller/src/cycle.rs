@@ -13,8 +13,10 @@ use hal::{
     Identity, MAX_AXES, SessionRequest, Status,
 };
 
+use crate::envelope::Limit;
 use crate::envelope::{Envelope, Reaction, StallMonitor, StopProfile, Trip};
 use crate::law::{LawOutput, Reference, TdcLaw};
+use crate::plan::{Plan, Refused, Waypoint};
 use crate::supervisor::{Cause, State, Supervisor, Transition};
 use crate::trajectory::Trajectory;
 
@@ -222,8 +224,25 @@ pub struct Controller<B> {
     measured_at: u64,
     supervisor: Supervisor,
     stall: StallMonitor,
+    /// A waypoint trajectory in place of the built-in one, and the period it began at.
+    plan: Option<(Box<Plan>, u64)>,
+    goal: Goal,
+    goal_time_s: f64,
     /// The stamp of the command sent last.
     last_stamp: Option<u64>,
+}
+
+/// Where a waypoint trajectory stands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Goal {
+    /// No waypoint trajectory.
+    None,
+    /// Running (or settling into its goal tolerance after the last waypoint).
+    Running,
+    /// Every joint within its goal tolerance, at this period.
+    Succeeded { cycle: u64 },
+    /// Path or goal tolerance broken (the trip says which): a controlled stop.
+    Aborted(Trip),
 }
 
 /// The identity this controller sends at the handshake.
@@ -334,6 +353,9 @@ impl<B: DriveBackend> Controller<B> {
             measured_at: 0,
             supervisor: Supervisor::new(),
             stall: StallMonitor::new(limit, resolution, axes, preset.controller.period_s),
+            plan: None,
+            goal: Goal::None,
+            goal_time_s: preset.controller.goal_time_s,
         }
     }
 
@@ -390,10 +412,91 @@ impl<B: DriveBackend> Controller<B> {
                 error: fb.error,
             });
         }
-        self.supervisor
-            .answered(fb.status().contains(Status::ENABLED), self.cycle, t);
+        // Every command this controller sends enables the drive: every answer must say
+        // it is enabled (the first one moves the supervisor on; a later one that does
+        // not, without a fault of its own, is a drive that dropped out).
+        let enabled = fb.status().contains(Status::ENABLED);
+        self.supervisor.answered(enabled, self.cycle, t);
+        if !enabled {
+            self.supervisor.fault(Cause::NotEnabled, self.cycle, t);
+        }
         if self.supervisor.state() == State::Faulted {
             return Err(RunError::NotEnabled { cycle: self.cycle });
+        }
+        Ok(())
+    }
+
+    /// Follows `waypoints` (times from now) instead of the built-in trajectory, from the
+    /// reference state the law tracked last (or, before the first cycle, the measured
+    /// position at rest): continuous in position, velocity and acceleration. Refused,
+    /// with nothing changed, if the waypoints are malformed or the plan leaves the
+    /// motion envelope anywhere. Builds the plan (allocates): off the loop.
+    pub fn follow(&mut self, waypoints: &[Waypoint], names: &[&str]) -> Result<f64, Refused> {
+        let start = if self.seq == 0 {
+            let mut r = Reference::default();
+            r.pos[..self.axes].copy_from_slice(&self.position[..self.axes]);
+            r
+        } else {
+            self.last_reference
+        };
+        let plan = Plan::new(&start, waypoints, self.axes)?;
+        let mut env = [config::AxisEnvelope::OPEN; MAX_AXES];
+        for (i, e) in env.iter_mut().enumerate().take(self.axes) {
+            *e = *self.envelope.axis(i);
+        }
+        plan.check(&env, self.period_s, names)?;
+        let duration = plan.duration_s();
+        self.plan = Some((Box::new(plan), self.cycle));
+        self.goal = Goal::Running;
+        Ok(duration)
+    }
+
+    /// Where the waypoint trajectory stands.
+    pub fn goal(&self) -> Goal {
+        self.goal
+    }
+
+    /// A waypoint trajectory's tolerances, before the law: the path tolerance while it
+    /// runs, the goal tolerance after its last waypoint (succeeded once every joint is
+    /// inside; aborted if `goal_time_s` passes first). `plan`: (duration, time into it).
+    fn check_goal(&mut self, reference: &Reference, plan: Option<(f64, f64)>) -> Result<(), Trip> {
+        let Some((duration, tp)) = plan else {
+            return Ok(());
+        };
+        if self.goal != Goal::Running || self.stop.is_some() {
+            return Ok(());
+        }
+        let mut inside = true;
+        for i in 0..self.axes {
+            let e = reference.pos[i] - self.position[i];
+            let env = self.envelope.axis(i);
+            if tp <= duration && e.abs() > env.path_tolerance {
+                return Err(Trip {
+                    limit: Limit::PathTolerance,
+                    axis: i,
+                    value: e,
+                    bound: env.path_tolerance,
+                    cycle: self.cycle,
+                });
+            }
+            inside &= e.abs() <= env.goal_tolerance;
+        }
+        if tp >= duration {
+            if inside {
+                self.goal = Goal::Succeeded { cycle: self.cycle };
+            } else if tp > duration + self.goal_time_s {
+                let (axis, e) = (0..self.axes)
+                    .map(|i| (i, reference.pos[i] - self.position[i]))
+                    .find(|(i, e)| e.abs() > self.envelope.axis(*i).goal_tolerance)
+                    .unwrap_or((0, 0.0));
+                return Err(Trip {
+                    limit: Limit::GoalTolerance,
+                    axis,
+                    value: e,
+                    bound: self.envelope.axis(axis).goal_tolerance,
+                    cycle: self.cycle,
+                });
+            }
         }
         Ok(())
     }
@@ -469,18 +572,31 @@ impl<B: DriveBackend> Controller<B> {
                 });
             }
         }
-        let mut reference = match &self.stop {
-            Some(stop) => stop.at(t),
-            None => self.trajectory.at(t),
+        // (the plan's duration, the time into it)
+        let plan_t = self
+            .plan
+            .as_ref()
+            .map(|(p, start)| (p.duration_s(), (self.cycle - start) as f64 * self.period_s));
+        let mut reference = match (&self.stop, &self.plan, plan_t) {
+            (Some(stop), _, _) => stop.at(t),
+            (None, Some((plan, _)), Some((_, tp))) => plan.at(tp),
+            _ => self.trajectory.at(t),
         };
         let previous = self.previous.as_ref().map(|(p, n)| (p, *n));
-        if let Err(trip) = self.envelope.check_inputs(
-            &reference,
-            &self.position,
-            previous,
-            self.stop.is_some(),
-            self.cycle,
-        ) {
+        let checked = self
+            .envelope
+            .check_inputs(
+                &reference,
+                &self.position,
+                previous,
+                self.stop.is_some(),
+                self.cycle,
+            )
+            .and_then(|()| self.check_goal(&reference, plan_t));
+        if let Err(trip) = checked {
+            if matches!(trip.limit, Limit::PathTolerance | Limit::GoalTolerance) {
+                self.goal = Goal::Aborted(trip);
+            }
             match trip.limit.reaction() {
                 Reaction::ControlledStop => {
                     // From the state the law tracked last, one period ago: the stop

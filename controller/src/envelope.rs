@@ -55,6 +55,10 @@ pub enum Limit {
     /// The command has been at its limit for [`STALL_S`] while the measured position
     /// did not move: a frozen encoder, or a blocked axis.
     Stall,
+    /// A waypoint trajectory left its path tolerance: aborted.
+    PathTolerance,
+    /// A waypoint trajectory did not reach its goal tolerance within `goal_time_s`.
+    GoalTolerance,
     CommandSlew,
     NonFinitePosition,
     NonFiniteReference,
@@ -75,6 +79,8 @@ impl Limit {
             Self::FollowingErrorInStop => "3 × following_error_max (during a controlled stop)",
             Self::FeedbackStep => "feedback_step_max",
             Self::Stall => "the command at its limit with the position still (s)",
+            Self::PathTolerance => "path_tolerance",
+            Self::GoalTolerance => "goal_tolerance (within goal_time_s)",
             Self::CommandSlew => "command_slew_per_s",
             Self::NonFinitePosition => "a finite measured position",
             Self::NonFiniteReference => "a finite reference",
@@ -411,6 +417,8 @@ mod tests {
             following_error_max: 0.1,
             command_slew_per_s: 1000.0,
             feedback_step_max: 0.01,
+            path_tolerance: 0.05,
+            goal_tolerance: 0.01,
         };
         Envelope::new(axis, 1, 0.001)
     }

@@ -222,6 +222,7 @@ mod tests {
             lowpass_cutoff_rad_s: None,
             joint: [g; MAX_AXES],
             envelope: [config::AxisEnvelope::OPEN; MAX_AXES],
+            goal_time_s: 1.0,
         }
     }
 

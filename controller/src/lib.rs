@@ -17,6 +17,7 @@
 pub mod cycle;
 pub mod envelope;
 pub mod law;
+pub mod plan;
 pub mod recorder;
 pub mod report;
 pub mod runtime;

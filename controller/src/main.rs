@@ -39,6 +39,11 @@ struct Cli {
     /// Run length in seconds (overrides controller.duration_s).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     duration_s: Option<f64>,
+    /// Follow the waypoints of a CSV file (header `t_s,<axis name>,…`, positions in SI
+    /// units, optional `<axis name>_vel` and `<axis name>_acc` columns) instead of the
+    /// built-in trajectory; the run ends when the goal is reached.
+    #[arg(long, value_name = "FILE.csv", conflicts_with = "duration_s")]
+    trajectory: Option<PathBuf>,
     /// Drive backend (overrides runtime.backend).
     #[arg(long, value_parser = ["in-process", "iceoryx2"])]
     backend: Option<String>,
@@ -128,6 +133,7 @@ struct LoopResult {
     ending: Ending,
     stop_error: Option<hal::HalError>,
     supervisor: controller::supervisor::Supervisor,
+    goal: controller::cycle::Goal,
 }
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
@@ -188,6 +194,32 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
     } else {
         Pacing::Lockstep
     };
+
+    // A trajectory file is read and checked before anything starts (and before any
+    // output is created: neither may be it); the plan is built from the drive's first
+    // positions, after the handshake.
+    let waypoints = match &cli.trajectory {
+        Some(path) => {
+            let waypoints = read_trajectory(path, &preset)?;
+            for (flag, out) in [
+                ("--record", &cli.record),
+                ("--summary-json", &cli.summary_json),
+            ] {
+                if let Some(out) = out
+                    && same_file(path, out)
+                {
+                    return Err(AppError::Startup(format!(
+                        "{flag} {} is the trajectory file --trajectory {}: give each its own",
+                        out.display(),
+                        path.display()
+                    )));
+                }
+            }
+            Some((path.clone(), waypoints))
+        }
+        None => None,
+    };
+    let waypoints_for_summary = waypoints.as_ref().map(|(p, w)| (p.clone(), w.len()));
 
     // Both output files are created before anything runs: an unwritable path is a
     // start-up error, and the two may not be one file.
@@ -287,6 +319,23 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             let backend = open_backend(&preset, startup_timeout, &mut keep_waiting)?;
             let mut ctl = Controller::connect(&preset, backend)?;
             tracing::info!(drive = %ctl.drive(), "session agreed");
+            let mut cycles = cycles;
+            if let Some((path, waypoints)) = &waypoints {
+                let names: Vec<&str> = (0..preset.axes())
+                    .map(|i| preset.drive.axis[i].name())
+                    .collect();
+                let duration = ctl.follow(waypoints, &names).map_err(|e| {
+                    AppError::Startup(format!("--trajectory {}: {e}", path.display()))
+                })?;
+                cycles = ((duration + preset.controller.goal_time_s) / preset.controller.period_s)
+                    .ceil() as u64
+                    + 1;
+                tracing::info!(
+                    waypoints = waypoints.len(),
+                    duration_s = duration,
+                    "trajectory accepted"
+                );
+            }
             let mut _rt_guard = None;
             if realtime {
                 match rt::apply(&rt_settings) {
@@ -319,6 +368,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 ending,
                 stop_error,
                 supervisor: *ctl.supervisor(),
+                goal: ctl.goal(),
             })
         })
         .map_err(|e| AppError::Startup(format!("cannot start the control thread: {e}")))?;
@@ -345,6 +395,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             ending,
             stop_error,
             supervisor,
+            goal,
         }) => {
             if let Some(e) = stop_error {
                 tracing::warn!("disabling command failed: {e}");
@@ -370,6 +421,13 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             }
             let mut summary = Summary::new(&preset, backend_name, &stats);
             summary.supervisor = Some(SupervisorSummary::of(&supervisor, &preset));
+            if let Some((path, waypoints)) = &waypoints_for_summary {
+                summary.trajectory = Some(controller::report::TrajectorySummary::of(
+                    &path.display().to_string(),
+                    *waypoints,
+                    &goal,
+                ));
+            }
             if realtime {
                 let t = timing.summary();
                 tracing::info!(
@@ -506,6 +564,44 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
 }
 
 /// `--estop`: raises the prefix's emergency stop and exits.
+/// Whether two paths name one existing file (device and inode).
+fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    use std::os::unix::fs::MetadataExt as _;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
+/// The waypoints of a trajectory CSV, read up to 32 MiB.
+fn read_trajectory(
+    path: &std::path::Path,
+    preset: &Preset,
+) -> Result<Vec<controller::plan::Waypoint>, AppError> {
+    use std::io::Read as _;
+    const MAX: u64 = 32 << 20;
+    let label = path.display().to_string();
+    let file = std::fs::File::open(path)
+        .map_err(|e| AppError::Startup(format!("--trajectory {label}: cannot open: {e}")))?;
+    let mut bytes = Vec::new();
+    file.take(MAX + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| AppError::Startup(format!("--trajectory {label}: cannot read: {e}")))?;
+    if bytes.len() as u64 > MAX {
+        return Err(AppError::Startup(format!(
+            "--trajectory {label}: larger than {} MiB",
+            MAX >> 20
+        )));
+    }
+    let text = String::from_utf8(bytes)
+        .map_err(|_| AppError::Startup(format!("--trajectory {label}: not UTF-8 text")))?;
+    let names: Vec<&str> = (0..preset.axes())
+        .map(|i| preset.drive.axis[i].name())
+        .collect();
+    controller::plan::parse_csv(&label, &text, &names)
+        .map_err(|e| AppError::Startup(format!("--trajectory {e}")))
+}
+
 fn raise_estop(preset: &Preset) -> Result<EndingKind, AppError> {
     #[cfg(feature = "iceoryx2")]
     {

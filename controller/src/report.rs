@@ -3,7 +3,7 @@
 use config::Preset;
 use serde::Serialize;
 
-use crate::cycle::{TrackingStats, display_unit};
+use crate::cycle::{Goal, TrackingStats, display_unit};
 use crate::envelope::Trip;
 use crate::supervisor::{Cause, Supervisor};
 
@@ -69,6 +69,40 @@ pub struct Summary {
     /// The supervisor: its last state, the latched fault, every transition.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub supervisor: Option<SupervisorSummary>,
+    /// The waypoint trajectory followed (`--trajectory`), and its result.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<TrajectorySummary>,
+}
+
+/// A waypoint trajectory's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrajectorySummary {
+    pub file: String,
+    pub waypoints: usize,
+    /// "succeeded", "aborted" or "running" (the run ended otherwise first).
+    pub result: &'static str,
+    /// The period the goal was reached or the trajectory aborted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cycle: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+impl TrajectorySummary {
+    pub fn of(file: &str, waypoints: usize, goal: &Goal) -> Self {
+        let (result, cycle, reason) = match goal {
+            Goal::Succeeded { cycle } => ("succeeded", Some(*cycle), None),
+            Goal::Aborted(trip) => ("aborted", Some(trip.cycle), Some(trip.to_string())),
+            Goal::Running | Goal::None => ("running", None, None),
+        };
+        Self {
+            file: file.to_owned(),
+            waypoints,
+            result,
+            cycle,
+            reason,
+        }
+    }
 }
 
 /// The supervisor at the end of a run.
@@ -184,6 +218,7 @@ impl Summary {
             recording: None,
             timing: None,
             supervisor: None,
+            trajectory: None,
         }
     }
 

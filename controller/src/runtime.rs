@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hal::DriveBackend;
 
-use crate::cycle::{Controller, NoClock, RunError};
+use crate::cycle::{Controller, Goal, NoClock, RunError};
 use crate::recorder::RecordSink;
 use crate::supervisor::{Cause, State};
 use crate::timing::TimingStats;
@@ -117,9 +117,11 @@ fn drain_transitions<B: DriveBackend>(ctl: &mut Controller<B>, sink: Option<&mut
     }
 }
 
-/// Whether the loop goes on: cycles left, or a controlled stop not yet at rest.
+/// Whether the loop goes on: cycles left (and no waypoint trajectory at its goal), or
+/// a controlled stop not yet at rest.
 fn more<B: DriveBackend>(ctl: &Controller<B>, done: u64, cycles: u64) -> bool {
-    done < cycles || ctl.supervisor().state() == State::Stopping
+    (done < cycles && !matches!(ctl.goal(), Goal::Succeeded { .. }))
+        || ctl.supervisor().state() == State::Stopping
 }
 
 /// The stop flag: the first time, a controlled stop. `Some` when the run must end now

@@ -139,8 +139,11 @@ pub struct Supervisor {
     log: [Option<Transition>; KEPT],
     /// Transitions made (may exceed [`KEPT`]).
     count: usize,
-    /// Transitions not yet taken by [`Supervisor::pop_new`].
-    unread: usize,
+    /// The index (over all transitions made) of the next one [`Supervisor::pop_new`]
+    /// hands out.
+    next_unread: usize,
+    /// Transitions dropped from the log before they were taken.
+    dropped: usize,
 }
 
 impl Default for Supervisor {
@@ -156,7 +159,8 @@ impl Supervisor {
             latched: None,
             log: [None; KEPT],
             count: 0,
-            unread: 0,
+            next_unread: 0,
+            dropped: 0,
         }
     }
 
@@ -193,7 +197,6 @@ impl Supervisor {
             self.log[KEPT - 1] = Some(t);
         }
         self.count += 1;
-        self.unread = (self.unread + 1).min(KEPT);
         self.state = to;
     }
 
@@ -244,13 +247,17 @@ impl Supervisor {
         }
     }
 
-    /// Any state → Faulted, the cause latched (the first fault wins: a later one is
-    /// logged as a transition from Faulted to Faulted only if it differs).
+    /// Any state → Faulted, the cause latched. The first fault wins: one during a
+    /// trip's controlled stop is the transition's cause but the trip stays latched, and
+    /// one once faulted changes nothing.
     pub fn fault(&mut self, cause: Cause, cycle: u64, t_s: f64) {
         if self.state == State::Faulted {
             return;
         }
-        self.latched = Some(cause);
+        if self.state != State::Stopping || matches!(self.latched, None | Some(Cause::StopRequest))
+        {
+            self.latched = Some(cause);
+        }
         self.go(State::Faulted, cause, cycle, t_s);
     }
 
@@ -289,15 +296,35 @@ impl Supervisor {
         self.count
     }
 
-    /// The oldest transition not yet taken (for the recorder), if any.
+    /// The oldest transition not yet taken (for the recorder), if any. Past [`KEPT`]
+    /// the log keeps the first half and the latest half; one dropped before it was
+    /// taken is counted ([`Supervisor::dropped`]).
     pub fn pop_new(&mut self) -> Option<Transition> {
-        if self.unread == 0 {
+        if self.next_unread >= self.count {
             return None;
         }
-        let kept = self.count.min(KEPT);
-        let t = self.log[kept - self.unread];
-        self.unread -= 1;
-        t
+        let slot = if self.count <= KEPT {
+            self.next_unread
+        } else {
+            // Slots 0..KEPT/2 hold transitions 0..KEPT/2; the rest the latest ones.
+            let first_late = self.count - (KEPT - KEPT / 2);
+            if self.next_unread < KEPT / 2 {
+                self.next_unread
+            } else {
+                if self.next_unread < first_late {
+                    self.dropped += first_late - self.next_unread;
+                    self.next_unread = first_late;
+                }
+                KEPT / 2 + (self.next_unread - first_late)
+            }
+        };
+        self.next_unread += 1;
+        self.log[slot]
+    }
+
+    /// Transitions dropped from the log before the recorder took them.
+    pub fn dropped(&self) -> usize {
+        self.dropped
     }
 }
 
@@ -403,6 +430,14 @@ mod tests {
             s.reset(k, 0.0).unwrap();
         }
         assert_eq!(s.transition_count(), 82);
+        // 80 unread, 16 kept: the first 6 unread of the first half, then the latest 8.
+        let mut taken = Vec::new();
+        while let Some(t) = s.pop_new() {
+            taken.push(t);
+        }
+        assert_eq!(taken.len(), 6 + 8);
+        assert_eq!(s.dropped(), 80 - 14);
+        assert_eq!(taken.last().map(|t| t.cause), Some(Cause::Reset));
         let kept: Vec<_> = s.transitions().collect();
         assert_eq!(kept.len(), KEPT);
         assert_eq!(kept[0].to, State::Enabling, "how it began");

@@ -233,14 +233,16 @@ impl SimPlant {
             return;
         }
         let dt_s = (at_ns - self.time_ns) as f64 * 1e-9;
+        let from_ns = self.time_ns;
         self.time_ns = at_ns;
         let steps = ((dt_s / self.substep_s).round() as u64).min((1.0 / self.substep_s) as u64);
         let h = self.substep_s;
         let mut u = self.output;
-        // A disturbance acts on the plant, not through the drive's output.
+        // A disturbance acts on the plant, not through the drive's output: over the
+        // periods that begin inside its window.
         for f in self.faults.iter() {
             if let FaultKind::TorqueStep { value } = f.kind
-                && f.active(at_ns)
+                && f.active(from_ns)
             {
                 u[f.axis] += value;
             }

@@ -195,6 +195,10 @@ pub(super) fn controller(
         lowpass_cutoff_rad_s,
         joint,
         envelope: [crate::AxisEnvelope::OPEN; MAX_AXES],
+        goal_time_s: match raw.goal_time_s {
+            Some(g) => c.range("controller.goal_time_s", g, 0.0, true, 3600.0)?,
+            None => 1.0,
+        },
     })
 }
 

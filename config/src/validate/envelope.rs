@@ -84,6 +84,14 @@ pub(super) fn envelope(
                 &format!("must be at least two encoder counts ({})", 2.0 * resolution),
             ));
         }
+        let path_tolerance = match g.path_tolerance {
+            Some(v) => c.positive(&key("path_tolerance"), v)?,
+            None => following_error_max / 2.0,
+        };
+        let goal_tolerance = match g.goal_tolerance {
+            Some(v) => c.positive(&key("goal_tolerance"), v)?,
+            None => following_error_max / 10.0,
+        };
         // The built-in trajectory and the start must fit: refused now, not tripped later.
         if home - a < min || home + a > max {
             return Err(c.fail(
@@ -130,6 +138,8 @@ pub(super) fn envelope(
             following_error_max,
             command_slew_per_s,
             feedback_step_max,
+            path_tolerance,
+            goal_tolerance,
         };
     }
     Ok(out)

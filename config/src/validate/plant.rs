@@ -451,7 +451,8 @@ fn faults(
         }
         let at_ns = match (f.at_s, f.at_cycle) {
             (Some(s), None) => (c.range(&key("at_s"), s, 0.0, true, 1e6)? * 1e9).round() as u64,
-            (None, Some(k)) if k <= 1_000_000_000 => (k as f64 * period_s * 1e9).round() as u64,
+            // On the stamps' own grid: k periods of whole nanoseconds.
+            (None, Some(k)) if k <= 1_000_000_000 => k * (period_s * 1e9).round() as u64,
             (None, Some(k)) => return Err(c.fail(&key("at_cycle"), k, "must be at most 1e9")),
             _ => {
                 return Err(c.fail(

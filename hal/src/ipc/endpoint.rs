@@ -403,6 +403,22 @@ where
             core::hint::spin_loop();
             return Ok(());
         }
+        // First take a notification already signalled. iceoryx2's notifier sends no
+        // datagram while the listener is marked notified, and a take can swallow a
+        // datagram sent between its clearing of the mark and its emptying of the
+        // socket, leaving the mark set over an empty socket: `ppoll` would then never
+        // wake. This take clears such a mark (and reports its event); after it, a new
+        // notification sends a datagram that `ppoll` sees.
+        let mut signalled = false;
+        match self.listener.try_wait(|_| signalled = true) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(_) => {
+                return Err(HalError::new(ErrorKind::Transport, "cannot take the event"));
+            }
+        }
+        if signalled {
+            return Ok(());
+        }
         let mut fd = libc::pollfd {
             fd: self.listener_fd,
             events: libc::POLLIN,
@@ -418,6 +434,12 @@ where
             return Err(HalError::new(
                 ErrorKind::Transport,
                 "cannot wait on the event",
+            ));
+        }
+        if n > 0 && fd.revents & (libc::POLLERR | libc::POLLNVAL | libc::POLLHUP) != 0 {
+            return Err(HalError::new(
+                ErrorKind::Transport,
+                "the event socket failed",
             ));
         }
         if n > 0 {
