@@ -61,6 +61,9 @@ pub struct CycleRecord {
     pub error: [f64; MAX_AXES],
     pub command: [f64; MAX_AXES],
     pub eps_hat: [f64; MAX_AXES],
+    /// The law's velocity estimate θ̇(k) and time-delay estimate (eq. 8).
+    pub velocity: [f64; MAX_AXES],
+    pub tde: [f64; MAX_AXES],
     pub timing: CycleTiming,
     /// The supervisor's state at the end of the cycle.
     pub state: State,
@@ -653,6 +656,8 @@ impl<B: DriveBackend> Controller<B> {
             error: out.error,
             command: out.command,
             eps_hat: out.eps_hat,
+            velocity: out.velocity,
+            tde: out.tde,
             timing: CycleTiming {
                 compute_ns: t1.saturating_sub(t0),
                 ..CycleTiming::default()

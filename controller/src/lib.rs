@@ -21,6 +21,8 @@ pub mod plan;
 pub mod recorder;
 pub mod report;
 pub mod runtime;
+#[cfg(feature = "iceoryx2")]
+pub mod stream;
 pub mod supervisor;
 /// Real-time thread set-up lives in `hal` (a drive process needs it too).
 pub use hal::rt;

@@ -351,11 +351,35 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             }
             drop(preflight_tx);
             let mut timing = TimingStats::default();
-            let ending = runtime::run(
+            // Over iceoryx2 the loop publishes its state every cycle for monitors
+            // (`tdcctl watch`); it never waits on them.
+            #[cfg(feature = "iceoryx2")]
+            let mut stream = if preset.runtime.backend == BackendKind::Iceoryx2 {
+                let names: Vec<&str> = (0..preset.axes())
+                    .map(|i| preset.drive.axis[i].name())
+                    .collect();
+                Some(
+                    controller::stream::StateStream::open(
+                        &hal::ipc::IpcConfig::new(preset.runtime.service_prefix()),
+                        &names,
+                    )
+                    .map_err(|e| AppError::Startup(e.to_string()))?,
+                )
+            } else {
+                None
+            };
+            #[cfg(feature = "iceoryx2")]
+            let observer = stream
+                .as_mut()
+                .map(|s| s as &mut dyn controller::runtime::Observer);
+            #[cfg(not(feature = "iceoryx2"))]
+            let observer = None;
+            let ending = runtime::run_observed(
                 &mut ctl,
                 cycles,
                 pacing,
                 sink.as_mut(),
+                observer,
                 &stop,
                 &loop_estop,
                 &mut timing,

@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hal::DriveBackend;
 
-use crate::cycle::{Controller, Goal, NoClock, RunError};
+use crate::cycle::{Controller, CycleRecord, Goal, NoClock, RunError};
 use crate::recorder::RecordSink;
 use crate::supervisor::{Cause, State};
 use crate::timing::TimingStats;
@@ -76,7 +76,29 @@ pub fn run<B: DriveBackend>(
     ctl: &mut Controller<B>,
     cycles: u64,
     pacing: Pacing,
+    sink: Option<&mut RecordSink>,
+    stop: &AtomicBool,
+    estop: &AtomicBool,
+    timing: &mut TimingStats,
+) -> Ending {
+    run_observed(ctl, cycles, pacing, sink, None, stop, estop, timing)
+}
+
+/// What watches the loop: called once per cycle that ran, on the loop's thread, after
+/// the record went to the recording. It must neither block nor allocate (beyond its
+/// transport's own, counted in the allocation tests): the state stream.
+pub trait Observer {
+    fn cycle(&mut self, record: &CycleRecord, overruns: u64);
+}
+
+/// [`run`], with an observer of every cycle.
+#[allow(clippy::too_many_arguments)]
+pub fn run_observed<B: DriveBackend>(
+    ctl: &mut Controller<B>,
+    cycles: u64,
+    pacing: Pacing,
     mut sink: Option<&mut RecordSink>,
+    observer: Option<&mut dyn Observer>,
     stop: &AtomicBool,
     estop: &AtomicBool,
     timing: &mut TimingStats,
@@ -86,6 +108,7 @@ pub fn run<B: DriveBackend>(
         cycles,
         pacing,
         sink.as_deref_mut(),
+        observer,
         stop,
         estop,
         timing,
@@ -140,11 +163,13 @@ fn take_stop<B: DriveBackend>(ctl: &mut Controller<B>, stop: &AtomicBool) -> Opt
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_cycles<B: DriveBackend>(
     ctl: &mut Controller<B>,
     cycles: u64,
     pacing: Pacing,
     mut sink: Option<&mut RecordSink>,
+    mut observer: Option<&mut dyn Observer>,
     stop: &AtomicBool,
     estop: &AtomicBool,
     timing: &mut TimingStats,
@@ -172,6 +197,9 @@ fn run_cycles<B: DriveBackend>(
                             if s.writer_failed() {
                                 return Ending::RecordingFailed { cycle: rec.cycle };
                             }
+                        }
+                        if let Some(o) = observer.as_deref_mut() {
+                            o.cycle(&rec, timing.overruns);
                         }
                     }
                     Err(e) => {
@@ -237,6 +265,9 @@ fn run_cycles<B: DriveBackend>(
                     if s.writer_failed() {
                         return Ending::RecordingFailed { cycle };
                     }
+                }
+                if let Some(o) = observer.as_deref_mut() {
+                    o.cycle(&rec, timing.overruns);
                 }
                 if stop.load(Ordering::Relaxed) && ctl.supervisor().state() == State::Disabled {
                     return Ending::Interrupted;

@@ -40,6 +40,17 @@ pub enum State {
 }
 
 impl State {
+    /// The state's number on the state stream (`hal::StateSample::state`).
+    pub const fn code(self) -> u32 {
+        match self {
+            Self::Disabled => 0,
+            Self::Enabling => 1,
+            Self::Enabled => 2,
+            Self::Stopping => 3,
+            Self::Faulted => 4,
+        }
+    }
+
     pub const fn name(self) -> &'static str {
         match self {
             Self::Disabled => "disabled",
@@ -399,6 +410,19 @@ mod tests {
                 (State::Faulted, State::Disabled),
             ]
         );
+    }
+
+    #[test]
+    fn state_codes_are_the_state_streams() {
+        for s in [
+            State::Disabled,
+            State::Enabling,
+            State::Enabled,
+            State::Stopping,
+            State::Faulted,
+        ] {
+            assert_eq!(hal::StateSample::STATE_NAMES[s.code() as usize], s.name());
+        }
     }
 
     #[test]

@@ -46,7 +46,7 @@ pub use encoder::{EncoderDecoder, EncoderSpec};
 pub use in_process::InProcess;
 pub use message::{
     AxisConfig, CommandMode, DeviceErrorKind, DriveCommand, DriveConfig, DriveFeedback, Faults,
-    Identity, MAX_AXES, SessionReply, SessionRequest, Status,
+    Identity, JointState, MAX_AXES, SessionReply, SessionRequest, StateSample, Status,
 };
 pub use mock::{MockDrive, MockSettings};
 pub use server::{DriveEvent, DriveServer, State};

@@ -191,6 +191,83 @@ impl DeviceErrorKind {
     }
 }
 
+/// Bytes of an axis name in a [`StateSample`].
+pub const NAME_BYTES: usize = 16;
+
+/// One joint of a [`StateSample`], SI (rad or m, the command's unit).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+pub struct JointState {
+    pub reference: f64,
+    pub position: f64,
+    /// The law's estimate θ̇(k).
+    pub velocity: f64,
+    pub error: f64,
+    pub command: f64,
+    /// The time-delay estimate of eq. (8).
+    pub tde: f64,
+    /// The gradient estimate ε̂ (TDCGE; zero otherwise).
+    pub eps_hat: f64,
+    /// UTF-8, NUL-padded.
+    pub name: [u8; NAME_BYTES],
+}
+
+/// What the controller publishes every cycle on `P/controller/state` for monitors
+/// (`tdcctl watch`, a Foxglove bridge, a Python client): lossy, the loop never waits.
+/// Layout version: the type name `tdc::StateSample.v1`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::StateSample.v1"))]
+pub struct StateSample {
+    /// 1, 2, 3… per published sample: a monitor counts what it missed from the gaps.
+    pub seq: u64,
+    /// The period index (t = cycle·L).
+    pub cycle: u64,
+    pub t_s: f64,
+    /// The supervisor's state: 0 disabled, 1 enabling, 2 enabled, 3 stopping, 4 faulted.
+    pub state: u32,
+    pub axes: u32,
+    /// Wake-up latency, compute and exchange of the cycle, ns (zero in lockstep).
+    pub wake_latency_ns: i64,
+    pub compute_ns: u64,
+    pub exchange_ns: u64,
+    /// Overruns so far (real time).
+    pub overruns: u64,
+    pub joint: [JointState; MAX_AXES],
+}
+
+impl StateSample {
+    pub const STATE_NAMES: [&'static str; 5] =
+        ["disabled", "enabling", "enabled", "stopping", "faulted"];
+
+    /// The supervisor state's name, `"?"` for a value this build does not know.
+    pub fn state_name(&self) -> &'static str {
+        Self::STATE_NAMES
+            .get(self.state as usize)
+            .copied()
+            .unwrap_or("?")
+    }
+}
+
+impl Default for StateSample {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            cycle: 0,
+            t_s: 0.0,
+            state: 0,
+            axes: 0,
+            wake_latency_ns: 0,
+            compute_ns: 0,
+            exchange_ns: 0,
+            overruns: 0,
+            joint: [JointState::default(); MAX_AXES],
+        }
+    }
+}
+
 /// Bytes of a device error's detail text on the wire.
 pub const DETAIL_BYTES: usize = 48;
 

@@ -35,6 +35,12 @@ pub fn controller() -> Command {
     c
 }
 
+pub fn tdcctl() -> Command {
+    let mut c = Command::new(bin("tdcctl"));
+    c.env("RUST_LOG", "info").env("NO_COLOR", "1");
+    c
+}
+
 pub fn plant_sim() -> Command {
     let mut c = Command::new(bin("plant-sim"));
     c.env("RUST_LOG", "info").env("NO_COLOR", "1");

@@ -54,6 +54,7 @@ mod controller_end;
 mod device_end;
 mod endpoint;
 pub mod estop;
+pub mod stream;
 
 use std::time::Duration;
 
@@ -102,6 +103,11 @@ impl IpcConfig {
     /// `"<prefix>/drive/session/reply"`.
     pub fn session_reply_service(&self) -> String {
         format!("{}/drive/session/reply", self.service_prefix)
+    }
+
+    /// `"<prefix>/controller/state"`: the controller's state stream (publish-subscribe).
+    pub fn state_service(&self) -> String {
+        format!("{}/controller/state", self.service_prefix)
     }
 
     /// `"<prefix>/estop"`: the emergency stop (an event service).
@@ -162,11 +168,21 @@ impl IpcConfig {
                     });
                 }
                 if name.ends_with(".global_mgmt") && meta.len() != GLOBAL_MGMT_BYTES {
-                    return Err(IpcError::Corrupt {
-                        file,
-                        bytes: meta.len(),
-                        prefix: self.service_prefix.clone(),
+                    // iceoryx2 creates the counter empty and then sizes it: another end
+                    // starting at this moment shows it at 0 bytes for a few µs. Only a
+                    // size that stays wrong is corrupt.
+                    let settled = (0..100).any(|_| {
+                        std::thread::sleep(std::time::Duration::from_millis(1));
+                        std::fs::metadata(e.path()).map_or(true, |m| m.len() == GLOBAL_MGMT_BYTES)
                     });
+                    if !settled {
+                        let bytes = std::fs::metadata(e.path()).map_or(meta.len(), |m| m.len());
+                        return Err(IpcError::Corrupt {
+                            file,
+                            bytes,
+                            prefix: self.service_prefix.clone(),
+                        });
+                    }
                 }
             }
         }

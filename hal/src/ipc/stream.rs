@@ -1,0 +1,231 @@
+//! The controller's state stream: a publish-subscribe service `P/controller/state` with
+//! one publisher (the controller's loop) and up to [`MAX_MONITORS`] subscribers.
+//!
+//! The loop never waits on a monitor: the service keeps no history and overwrites a
+//! slow subscriber's oldest sample (iceoryx2's safe overflow), and the publisher sends
+//! no event (monitors poll). A monitor learns what it missed from the gaps in the
+//! samples' `seq` ([`StateMonitor::lost`]).
+
+use core::fmt::Debug;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeBuilder;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{NodeName, PortFactory as _, ServiceName, SignalHandlingMode};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+use super::endpoint::{Domain, Service};
+use super::{IpcConfig, IpcError};
+use crate::backend::{ErrorKind, HalError};
+use crate::message::StateSample;
+
+/// Monitors that may watch one controller at once.
+pub const MAX_MONITORS: usize = 8;
+/// Samples a monitor may fall behind before it loses the oldest.
+const BUFFER: usize = 256;
+
+/// Port, service, node and domain, dropped in this order.
+struct Opened<P> {
+    port: P,
+    _service: PortFactory<Service, StateSample, ()>,
+    _node: iceoryx2::node::Node<Service>,
+    _domain: Domain,
+}
+
+fn open<P>(
+    config: &IpcConfig,
+    node_name: &str,
+    make: impl FnOnce(&PortFactory<Service, StateSample, ()>) -> Result<P, IpcError>,
+) -> Result<Opened<P>, IpcError> {
+    config.validate()?;
+    config.check_files()?;
+    let name = config.state_service();
+    let domain = Domain {
+        config: config.iceoryx_config()?,
+    };
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(node_name).map_err(|e| IpcError::Node {
+            prefix: config.service_prefix.clone(),
+            reason: format!("{e:?}"),
+        })?)
+        .config(&domain.config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Service>()
+        .map_err(|e| IpcError::Node {
+            prefix: config.service_prefix.clone(),
+            reason: format!("{e:?}"),
+        })?;
+    let service = node
+        .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
+            service: name.clone(),
+            reason: format!("{e:?}"),
+        })?)
+        .publish_subscribe::<StateSample>()
+        .max_publishers(1)
+        .max_subscribers(MAX_MONITORS)
+        .history_size(0)
+        .subscriber_max_buffer_size(BUFFER)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            service: name.clone(),
+            reason: format!("{e:?}"),
+        })?;
+    let c = service.static_config();
+    if c.max_publishers() != 1 || !c.has_safe_overflow() {
+        // Made by someone else with room for a second publisher, or one that blocks
+        // the publisher on a full subscriber: refused.
+        return Err(IpcError::Incompatible {
+            service: name,
+            found: format!(
+                "max_publishers {}, safe overflow {}",
+                c.max_publishers(),
+                c.has_safe_overflow()
+            ),
+        });
+    }
+    let port = make(&service)?;
+    Ok(Opened {
+        port,
+        _service: service,
+        _node: node,
+        _domain: domain,
+    })
+}
+
+/// The controller's end: publishes one sample per cycle.
+pub struct StatePublisher {
+    opened: Opened<Publisher<Service, StateSample, ()>>,
+    seq: u64,
+}
+
+impl Debug for StatePublisher {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("StatePublisher")
+            .field("seq", &self.seq)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StatePublisher {
+    /// Opens (or creates) the state service of `config.service_prefix`. Fails with
+    /// [`IpcError::Taken`] if another controller publishes there.
+    pub fn open(config: &IpcConfig) -> Result<Self, IpcError> {
+        let (service_name, prefix) = (config.state_service(), config.service_prefix.clone());
+        let opened = open(config, "tdc-state", |service| {
+            service
+                .publisher_builder()
+                .create()
+                .map_err(|_| IpcError::Taken {
+                    service: service_name,
+                    role: "state publisher",
+                    peer: "controller",
+                    prefix,
+                })
+        })?;
+        Ok(Self { opened, seq: 0 })
+    }
+
+    /// Publishes `sample` (its `seq` set here). Never waits: a monitor that is behind
+    /// loses its oldest sample. One heap block inside iceoryx2's loan, as every send.
+    pub fn publish(&mut self, sample: &StateSample) -> Result<(), HalError> {
+        self.seq += 1;
+        let mut s = *sample;
+        s.seq = self.seq;
+        let loaned = self
+            .opened
+            .port
+            .loan_uninit()
+            .map_err(|_| HalError::new(ErrorKind::Transport, "cannot loan a state sample"))?;
+        loaned
+            .write_payload(s)
+            .send()
+            .map(|_| ())
+            .map_err(|_| HalError::new(ErrorKind::Transport, "cannot send a state sample"))
+    }
+
+    /// Samples published.
+    pub fn published(&self) -> u64 {
+        self.seq
+    }
+}
+
+/// A monitor's end: reads the samples, counting those it missed.
+pub struct StateMonitor {
+    opened: Opened<Subscriber<Service, StateSample, ()>>,
+    last_seq: Option<u64>,
+    lost: u64,
+}
+
+impl Debug for StateMonitor {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("StateMonitor")
+            .field("last_seq", &self.last_seq)
+            .field("lost", &self.lost)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StateMonitor {
+    /// Subscribes to `config.service_prefix`'s state stream (created if no controller
+    /// has yet). Refused once [`MAX_MONITORS`] watch.
+    pub fn open(config: &IpcConfig) -> Result<Self, IpcError> {
+        let service_name = config.state_service();
+        let opened = open(config, "tdc-monitor", |service| {
+            service
+                .subscriber_builder()
+                .create()
+                .map_err(|e| IpcError::Port {
+                    service: service_name,
+                    port: "state monitor",
+                    reason: format!("{e:?}: at most {MAX_MONITORS} monitors watch at once"),
+                })
+        })?;
+        Ok(Self {
+            opened,
+            last_seq: None,
+            lost: 0,
+        })
+    }
+
+    /// The next sample, if one has come.
+    pub fn try_next(&mut self) -> Result<Option<StateSample>, HalError> {
+        let sample =
+            self.opened.port.receive().map_err(|_| {
+                HalError::new(ErrorKind::Transport, "cannot receive a state sample")
+            })?;
+        Ok(sample.map(|s| {
+            let s = *s.payload();
+            if let Some(last) = self.last_seq
+                && s.seq > last + 1
+            {
+                self.lost += s.seq - last - 1;
+            }
+            self.last_seq = Some(s.seq);
+            s
+        }))
+    }
+
+    /// The newest sample waiting (older ones are read and counted, not returned), or
+    /// `None` if none came within `timeout` (polled every millisecond).
+    pub fn latest(&mut self, timeout: Duration) -> Result<Option<StateSample>, HalError> {
+        let end = Instant::now() + timeout;
+        loop {
+            let mut newest = None;
+            while let Some(s) = self.try_next()? {
+                newest = Some(s);
+            }
+            if newest.is_some() || Instant::now() >= end {
+                return Ok(newest);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Samples missed since this monitor began (the gaps in `seq`).
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+}
