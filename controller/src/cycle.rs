@@ -231,6 +231,8 @@ pub struct Controller<B> {
     plan: Option<(Box<Plan>, u64)>,
     goal: Goal,
     goal_time_s: f64,
+    /// Serving (`controller --serve`): goals come and go, an aborted one holds.
+    serving: bool,
     /// The stamp of the command sent last.
     last_stamp: Option<u64>,
 }
@@ -246,6 +248,26 @@ pub enum Goal {
     Succeeded { cycle: u64 },
     /// Path or goal tolerance broken (the trip says which): a controlled stop.
     Aborted(Trip),
+    /// Stopped by a client's halt (serving).
+    Halted { cycle: u64 },
+}
+
+/// Why a serving controller does not take a goal now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NotNow {
+    NotServing,
+    Stopping,
+    NotCommanding(State),
+}
+
+impl core::fmt::Display for NotNow {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::NotServing => f.write_str("the controller is not serving (controller --serve)"),
+            Self::Stopping => f.write_str("a controlled stop is under way: wait for it to end"),
+            Self::NotCommanding(s) => write!(f, "the supervisor is {}: not commanding", s.name()),
+        }
+    }
 }
 
 /// The identity this controller sends at the handshake.
@@ -359,6 +381,7 @@ impl<B: DriveBackend> Controller<B> {
             plan: None,
             goal: Goal::None,
             goal_time_s: preset.controller.goal_time_s,
+            serving: false,
         }
     }
 
@@ -454,9 +477,92 @@ impl<B: DriveBackend> Controller<B> {
         Ok(duration)
     }
 
+    /// Whether it serves goals (`controller --serve`).
+    pub fn serving(&self) -> bool {
+        self.serving
+    }
+
+    /// The reference the law tracked last.
+    pub fn last_reference(&self) -> Reference {
+        self.last_reference
+    }
+
     /// Where the waypoint trajectory stands.
     pub fn goal(&self) -> Goal {
         self.goal
+    }
+
+    /// Serving: holds the drive's first positions (at rest) and takes goals
+    /// ([`install`](Self::install), [`halt`](Self::halt)) until stopped. Before the
+    /// first cycle.
+    pub fn serve(&mut self) {
+        let mut r = Reference::default();
+        r.pos[..self.axes].copy_from_slice(&self.position[..self.axes]);
+        self.plan = Some((Box::new(Plan::hold(&r, self.axes)), self.cycle));
+        self.serving = true;
+    }
+
+    /// The reference the current source (stop, plan, built-in trajectory) gives at
+    /// period `cycle`.
+    fn source_at(&self, cycle: u64) -> Reference {
+        let t = cycle as f64 * self.period_s;
+        match (&self.stop, &self.plan) {
+            (Some(stop), _) => stop.at(t),
+            (None, Some((plan, start))) => {
+                plan.at(cycle.saturating_sub(*start) as f64 * self.period_s)
+            }
+            _ => self.trajectory.at(t),
+        }
+    }
+
+    /// Serving: `plan` replaces what runs, beginning at the next cycle from the state
+    /// the reference would have had there (continuous in position, velocity and
+    /// acceleration). Returns the plan it replaced (to be dropped off the loop) and
+    /// whether a goal was running (preempted). Refused while a controlled stop is under
+    /// way or the supervisor does not command. Allocation-free.
+    #[allow(clippy::type_complexity)]
+    pub fn install(
+        &mut self,
+        mut plan: Box<Plan>,
+    ) -> Result<(Option<Box<Plan>>, bool), (Box<Plan>, NotNow)> {
+        if !self.serving {
+            return Err((plan, NotNow::NotServing));
+        }
+        match self.supervisor.state() {
+            State::Stopping => return Err((plan, NotNow::Stopping)),
+            State::Enabling | State::Enabled => {}
+            s @ State::Disabled if self.seq > 0 => return Err((plan, NotNow::NotCommanding(s))),
+            State::Disabled => {}
+            s => return Err((plan, NotNow::NotCommanding(s))),
+        }
+        let next = self.source_at(self.cycle);
+        plan.restart_from(&next);
+        let preempted = self.goal == Goal::Running;
+        let old = self.plan.replace((plan, self.cycle)).map(|(p, _)| p);
+        self.goal = Goal::Running;
+        Ok((old, preempted))
+    }
+
+    /// Serving: a controlled stop of the motion, then hold. Returns whether a goal was
+    /// running (it ends `Halted`).
+    pub fn halt(&mut self) -> Result<bool, NotNow> {
+        if !self.serving {
+            return Err(NotNow::NotServing);
+        }
+        match self.supervisor.state() {
+            State::Stopping => return Err(NotNow::Stopping),
+            State::Enabling | State::Enabled => {}
+            s => return Err(NotNow::NotCommanding(s)),
+        }
+        let running = self.goal == Goal::Running;
+        if running {
+            self.goal = Goal::Halted { cycle: self.cycle };
+        }
+        let stop = StopProfile::new(&self.last_reference, self.last_reference_t, &self.envelope);
+        self.stop = Some(stop);
+        self.supervisor
+            .stopping(Cause::Halt, self.cycle, self.now_s());
+        Ok(running)
     }
 
     /// A waypoint trajectory's tolerances, before the law: the path tolerance while it
@@ -580,11 +686,7 @@ impl<B: DriveBackend> Controller<B> {
             .plan
             .as_ref()
             .map(|(p, start)| (p.duration_s(), (self.cycle - start) as f64 * self.period_s));
-        let mut reference = match (&self.stop, &self.plan, plan_t) {
-            (Some(stop), _, _) => stop.at(t),
-            (None, Some((plan, _)), Some((_, tp))) => plan.at(tp),
-            _ => self.trajectory.at(t),
-        };
+        let mut reference = self.source_at(self.cycle);
         let previous = self.previous.as_ref().map(|(p, n)| (p, *n));
         let checked = self
             .envelope
@@ -597,7 +699,8 @@ impl<B: DriveBackend> Controller<B> {
             )
             .and_then(|()| self.check_goal(&reference, plan_t));
         if let Err(trip) = checked {
-            if matches!(trip.limit, Limit::PathTolerance | Limit::GoalTolerance) {
+            let goal_trip = matches!(trip.limit, Limit::PathTolerance | Limit::GoalTolerance);
+            if goal_trip {
                 self.goal = Goal::Aborted(trip);
             }
             match trip.limit.reaction() {
@@ -611,8 +714,14 @@ impl<B: DriveBackend> Controller<B> {
                     );
                     reference = stop.at(t);
                     self.stop = Some(stop);
-                    self.trip = Some(trip);
-                    self.supervisor.stopping(Cause::Trip(trip), self.cycle, t);
+                    if goal_trip && self.serving {
+                        // A goal's tolerance: the goal ends, the service holds.
+                        self.supervisor
+                            .stopping(Cause::GoalAborted(trip), self.cycle, t);
+                    } else {
+                        self.trip = Some(trip);
+                        self.supervisor.stopping(Cause::Trip(trip), self.cycle, t);
+                    }
                 }
                 Reaction::SafeOutput => {
                     self.trip = Some(trip);
@@ -688,7 +797,16 @@ impl<B: DriveBackend> Controller<B> {
             && answered.is_ok()
             && stop.done(t)
         {
+            let rest = stop.at(t).pos;
             self.supervisor.at_rest(self.cycle - 1, t);
+            if self.supervisor.state() == State::Enabled {
+                // Serving: hold where the stop came to rest.
+                if let Some((plan, start)) = self.plan.as_mut() {
+                    plan.become_hold(&rest);
+                    *start = self.cycle;
+                }
+                self.stop = None;
+            }
         }
         record.state = self.supervisor.state();
         if let Err(e) = answered {

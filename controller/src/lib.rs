@@ -14,6 +14,7 @@
 //! backend answers (a linked-in simulator, shared memory to a plant simulator or to
 //! drive I/O) is decided by the binary.
 
+pub mod command;
 pub mod cycle;
 pub mod envelope;
 pub mod law;
@@ -21,6 +22,8 @@ pub mod plan;
 pub mod recorder;
 pub mod report;
 pub mod runtime;
+#[cfg(feature = "iceoryx2")]
+pub mod service;
 #[cfg(feature = "iceoryx2")]
 pub mod stream;
 pub mod supervisor;

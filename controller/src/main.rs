@@ -44,6 +44,11 @@ struct Cli {
     /// built-in trajectory; the run ends when the goal is reached.
     #[arg(long, value_name = "FILE.csv", conflicts_with = "duration_s")]
     trajectory: Option<PathBuf>,
+    /// Serve: after the handshake hold the current position and take goals from other
+    /// processes (`tdcctl move`, `tdcctl trajectory`, `tdcctl stop`) until stopped
+    /// (Ctrl-C: a controlled stop, then the drive disabled).
+    #[arg(long, conflicts_with_all = ["duration_s", "trajectory"])]
+    serve: bool,
     /// Drive backend (overrides runtime.backend).
     #[arg(long, value_parser = ["in-process", "iceoryx2"])]
     backend: Option<String>,
@@ -164,6 +169,13 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             "plant.fault[{n}].kind = {}: a transport fault needs a drive process              (--backend iceoryx2 --spawn-plant); the in-process backend has no wire",
             f.kind.name()
         )));
+    }
+    let serve = cli.serve;
+    #[cfg(not(feature = "iceoryx2"))]
+    if serve {
+        return Err(AppError::Startup(
+            "--serve needs the iceoryx2 feature (the command service)".into(),
+        ));
     }
     let plant = if cli.spawn_plant {
         if preset.runtime.backend != BackendKind::Iceoryx2 {
@@ -320,6 +332,36 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             let mut ctl = Controller::connect(&preset, backend)?;
             tracing::info!(drive = %ctl.drive(), "session agreed");
             let mut cycles = cycles;
+            #[cfg(feature = "iceoryx2")]
+            let (mut port, _commands) = if serve {
+                ctl.serve();
+                cycles = u64::MAX;
+                let (port, end) = controller::command::channel();
+                let mut envelope = [config::AxisEnvelope::OPEN; hal::MAX_AXES];
+                envelope[..preset.axes()]
+                    .copy_from_slice(&preset.controller.envelope[..preset.axes()]);
+                let limits = controller::service::Limits {
+                    envelope,
+                    axes: preset.axes(),
+                    period_s: preset.controller.period_s,
+                    names: (0..preset.axes())
+                        .map(|i| preset.drive.axis[i].name().to_owned())
+                        .collect(),
+                };
+                let thread = controller::service::CommandThread::start(
+                    &hal::ipc::IpcConfig::new(preset.runtime.service_prefix()),
+                    end,
+                    limits,
+                )
+                .map_err(|e| AppError::Startup(e.to_string()))?;
+                tracing::info!(
+                    service_prefix = preset.runtime.service_prefix(),
+                    "serving: holding position, taking goals"
+                );
+                (Some(port), Some(thread))
+            } else {
+                (None, None)
+            };
             if let Some((path, waypoints)) = &waypoints {
                 let names: Vec<&str> = (0..preset.axes())
                     .map(|i| preset.drive.axis[i].name())
@@ -354,7 +396,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             // Over iceoryx2 the loop publishes its state every cycle for monitors
             // (`tdcctl watch`); it never waits on them.
             #[cfg(feature = "iceoryx2")]
-            let mut stream = if preset.runtime.backend == BackendKind::Iceoryx2 {
+            let mut stream = if serve || preset.runtime.backend == BackendKind::Iceoryx2 {
                 let names: Vec<&str> = (0..preset.axes())
                     .map(|i| preset.drive.axis[i].name())
                     .collect();
@@ -374,12 +416,17 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 .map(|s| s as &mut dyn controller::runtime::Observer);
             #[cfg(not(feature = "iceoryx2"))]
             let observer = None;
+            #[cfg(feature = "iceoryx2")]
+            let commands = port.as_mut();
+            #[cfg(not(feature = "iceoryx2"))]
+            let commands = None;
             let ending = runtime::run_observed(
                 &mut ctl,
                 cycles,
                 pacing,
                 sink.as_mut(),
                 observer,
+                commands,
                 &stop,
                 &loop_estop,
                 &mut timing,

@@ -249,6 +249,44 @@ impl Plan {
         })
     }
 
+    /// Turns this plan into one that holds `pos` (keeps its storage: allocation-free).
+    pub fn become_hold(&mut self, pos: &[f64; MAX_AXES]) {
+        self.segments.clear();
+        self.end = [0.0; MAX_AXES];
+        self.end[..self.axes].copy_from_slice(&pos[..self.axes]);
+    }
+
+    /// A plan that holds `start`'s position (at rest).
+    pub fn hold(start: &Reference, axes: usize) -> Self {
+        let mut end = [0.0; MAX_AXES];
+        end[..axes].copy_from_slice(&start.pos[..axes]);
+        Self {
+            segments: Vec::new(),
+            axes,
+            end,
+        }
+    }
+
+    /// Begins the plan from `start` instead of the state it was built from: the first
+    /// segment is made again from `start` to its end state, so that the reference stays
+    /// continuous in position, velocity and acceleration when a plan built a little
+    /// earlier (on another thread) takes over. Allocation-free.
+    pub fn restart_from(&mut self, start: &Reference) {
+        let axes = self.axes;
+        let Some(first) = self.segments.first_mut() else {
+            self.end[..axes].copy_from_slice(&start.pos[..axes]);
+            return;
+        };
+        let h = first.t1 - first.t0;
+        for i in 0..axes {
+            let c = first.c[i];
+            let p1 = c[0] + h * (c[1] + h * (c[2] + h * (c[3] + h * (c[4] + h * c[5]))));
+            let v1 = c[1] + h * (2.0 * c[2] + h * (3.0 * c[3] + h * (4.0 * c[4] + h * 5.0 * c[5])));
+            let a1 = 2.0 * c[2] + h * (6.0 * c[3] + h * (12.0 * c[4] + h * 20.0 * c[5]));
+            first.c[i] = quintic(start.pos[i], start.vel[i], start.acc[i], p1, v1, a1, h);
+        }
+    }
+
     /// When the last waypoint is reached, s from the start.
     pub fn duration_s(&self) -> f64 {
         self.segments.last().map_or(0.0, |s| s.t1)
@@ -506,6 +544,21 @@ mod tests {
         let end = plan.at(2.0);
         assert!(end.pos[0].abs() < 1e-12 && end.vel[0] == 0.0 && end.acc[0] == 0.0);
         assert_eq!(plan.at(5.0).pos[0], 0.0);
+    }
+
+    #[test]
+    fn a_restarted_plan_begins_at_the_new_state_and_keeps_its_waypoints() {
+        let mut plan = Plan::new(&state(0.0, 0.0, 0.0), &[wp(1.0, 0.3), wp(2.0, 0.0)], 1).unwrap();
+        plan.restart_from(&state(0.01, 0.05, -0.2));
+        let r = plan.at(0.0);
+        assert_eq!((r.pos[0], r.vel[0], r.acc[0]), (0.01, 0.05, -0.2));
+        assert!((plan.at(1.0).pos[0] - 0.3).abs() < 1e-12);
+        let (a, b) = (plan.at(1.0 - 1e-9), plan.at(1.0 + 1e-9));
+        assert!((a.vel[0] - b.vel[0]).abs() < 1e-6 && (a.acc[0] - b.acc[0]).abs() < 1e-4);
+        let mut hold = Plan::hold(&state(0.4, 0.0, 0.0), 1);
+        assert_eq!(hold.at(3.0).pos[0], 0.4);
+        hold.restart_from(&state(0.5, 0.0, 0.0));
+        assert_eq!(hold.at(0.0).pos[0], 0.5);
     }
 
     #[test]

@@ -93,6 +93,7 @@ impl TrajectorySummary {
         let (result, cycle, reason) = match goal {
             Goal::Succeeded { cycle } => ("succeeded", Some(*cycle), None),
             Goal::Aborted(trip) => ("aborted", Some(trip.cycle), Some(trip.to_string())),
+            Goal::Halted { cycle } => ("halted", Some(*cycle), None),
             Goal::Running | Goal::None => ("running", None, None),
         };
         Self {

@@ -18,6 +18,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hal::DriveBackend;
 
+use crate::command::CommandPort;
 use crate::cycle::{Controller, CycleRecord, Goal, NoClock, RunError};
 use crate::recorder::RecordSink;
 use crate::supervisor::{Cause, State};
@@ -81,7 +82,7 @@ pub fn run<B: DriveBackend>(
     estop: &AtomicBool,
     timing: &mut TimingStats,
 ) -> Ending {
-    run_observed(ctl, cycles, pacing, sink, None, stop, estop, timing)
+    run_observed(ctl, cycles, pacing, sink, None, None, stop, estop, timing)
 }
 
 /// What watches the loop: called once per cycle that ran, on the loop's thread, after
@@ -99,6 +100,7 @@ pub fn run_observed<B: DriveBackend>(
     pacing: Pacing,
     mut sink: Option<&mut RecordSink>,
     observer: Option<&mut dyn Observer>,
+    commands: Option<&mut CommandPort>,
     stop: &AtomicBool,
     estop: &AtomicBool,
     timing: &mut TimingStats,
@@ -109,6 +111,7 @@ pub fn run_observed<B: DriveBackend>(
         pacing,
         sink.as_deref_mut(),
         observer,
+        commands,
         stop,
         estop,
         timing,
@@ -143,7 +146,7 @@ fn drain_transitions<B: DriveBackend>(ctl: &mut Controller<B>, sink: Option<&mut
 /// Whether the loop goes on: cycles left (and no waypoint trajectory at its goal), or
 /// a controlled stop not yet at rest.
 fn more<B: DriveBackend>(ctl: &Controller<B>, done: u64, cycles: u64) -> bool {
-    (done < cycles && !matches!(ctl.goal(), Goal::Succeeded { .. }))
+    (done < cycles && (ctl.serving() || !matches!(ctl.goal(), Goal::Succeeded { .. })))
         || ctl.supervisor().state() == State::Stopping
 }
 
@@ -170,6 +173,7 @@ fn run_cycles<B: DriveBackend>(
     pacing: Pacing,
     mut sink: Option<&mut RecordSink>,
     mut observer: Option<&mut dyn Observer>,
+    mut commands: Option<&mut CommandPort>,
     stop: &AtomicBool,
     estop: &AtomicBool,
     timing: &mut TimingStats,
@@ -187,6 +191,9 @@ fn run_cycles<B: DriveBackend>(
                     return ending;
                 }
                 done += 1;
+                if let Some(c) = commands.as_deref_mut() {
+                    c.before(ctl);
+                }
                 match ctl.cycle(&NoClock) {
                     Ok(rec) => {
                         if let Some(s) = sink.as_deref_mut() {
@@ -200,6 +207,9 @@ fn run_cycles<B: DriveBackend>(
                         }
                         if let Some(o) = observer.as_deref_mut() {
                             o.cycle(&rec, timing.overruns);
+                        }
+                        if let Some(c) = commands.as_deref_mut() {
+                            c.after(ctl);
                         }
                     }
                     Err(e) => {
@@ -238,6 +248,9 @@ fn run_cycles<B: DriveBackend>(
                 let woke = monotonic_ns();
                 let cycle = ctl.cycles();
                 done += 1;
+                if let Some(c) = commands.as_deref_mut() {
+                    c.before(ctl);
+                }
                 let mut rec = match ctl.cycle(&clock) {
                     Ok(rec) => rec,
                     Err(e) => {
@@ -268,6 +281,9 @@ fn run_cycles<B: DriveBackend>(
                 }
                 if let Some(o) = observer.as_deref_mut() {
                     o.cycle(&rec, timing.overruns);
+                }
+                if let Some(c) = commands.as_deref_mut() {
+                    c.after(ctl);
                 }
                 if stop.load(Ordering::Relaxed) && ctl.supervisor().state() == State::Disabled {
                     return Ending::Interrupted;

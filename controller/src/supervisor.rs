@@ -84,6 +84,15 @@ pub enum Cause {
     EmergencyStop,
     /// A stop was asked for (Ctrl-C, SIGTERM): a controlled stop.
     StopRequest,
+    /// A client asked the serving controller to stop its motion: a controlled stop,
+    /// then it holds (enabled).
+    Halt,
+    /// A goal of the serving controller broke its path or goal tolerance: a controlled
+    /// stop, then it holds (enabled); not a fault.
+    GoalAborted(Trip),
+    /// A serving controller's controlled stop has brought the reference to rest: it
+    /// holds there.
+    Holding,
     /// The controlled stop has held every axis at rest.
     AtRest,
     /// Every requested cycle ran; the drive disabled.
@@ -110,6 +119,9 @@ impl core::fmt::Display for Cause {
             Self::Exchange(e) => write!(f, "drive exchange failed: {e}"),
             Self::EmergencyStop => f.write_str("emergency stop"),
             Self::StopRequest => f.write_str("stop requested: controlled stop"),
+            Self::Halt => f.write_str("a client asked to stop: controlled stop, then hold"),
+            Self::GoalAborted(t) => write!(f, "goal aborted: {t}: controlled stop, then hold"),
+            Self::Holding => f.write_str("at rest: holding"),
             Self::AtRest => f.write_str("at rest: drive disabled"),
             Self::Completed => f.write_str("completed: drive disabled"),
             Self::RecordingFailed => f.write_str("the recording could not be written"),
@@ -254,6 +266,10 @@ impl Supervisor {
                 self.latched = None;
                 self.go(State::Disabled, Cause::AtRest, cycle, t_s);
             }
+            Some(Cause::Halt | Cause::GoalAborted(_)) => {
+                self.latched = None;
+                self.go(State::Enabled, Cause::Holding, cycle, t_s);
+            }
             Some(_) => self.go(State::Faulted, Cause::AtRest, cycle, t_s),
         }
     }
@@ -265,7 +281,11 @@ impl Supervisor {
         if self.state == State::Faulted {
             return;
         }
-        if self.state != State::Stopping || matches!(self.latched, None | Some(Cause::StopRequest))
+        if self.state != State::Stopping
+            || matches!(
+                self.latched,
+                None | Some(Cause::StopRequest | Cause::Halt | Cause::GoalAborted(_))
+            )
         {
             self.latched = Some(cause);
         }
@@ -343,7 +363,7 @@ impl Supervisor {
 pub fn reaction_of(cause: &Cause) -> Option<Reaction> {
     match cause {
         Cause::Trip(t) => Some(t.limit.reaction()),
-        Cause::StopRequest => Some(Reaction::ControlledStop),
+        Cause::StopRequest | Cause::Halt | Cause::GoalAborted(_) => Some(Reaction::ControlledStop),
         Cause::DriveFault { .. }
         | Cause::Exchange(_)
         | Cause::EmergencyStop

@@ -268,6 +268,105 @@ impl Default for StateSample {
     }
 }
 
+/// Waypoints one [`GoalRequest`] carries.
+pub const GOAL_WAYPOINTS: usize = 16;
+/// Bytes of a [`GoalResponse`]'s reason.
+pub const REASON_BYTES: usize = 200;
+
+/// One waypoint of a goal: a time from the goal's start and per axis a position, and,
+/// if `has & 1`, velocities, if `has & 2`, accelerations (SI).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+pub struct WireWaypoint {
+    pub t_s: f64,
+    pub has: u32,
+    pub reserved: u32,
+    pub pos: [f64; MAX_AXES],
+    pub vel: [f64; MAX_AXES],
+    pub acc: [f64; MAX_AXES],
+}
+
+/// A request to the controller's command service `P/controller/command`
+/// (`tdc::GoalRequest.v1`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::GoalRequest.v1"))]
+pub struct GoalRequest {
+    /// [`GoalRequest::FOLLOW`] (the waypoints, preempting any goal running) or
+    /// [`GoalRequest::STOP`] (a controlled stop, then hold).
+    pub kind: u32,
+    /// Waypoints used, 1 to [`GOAL_WAYPOINTS`] (FOLLOW).
+    pub count: u32,
+    /// The client's id of the goal, echoed in every response.
+    pub goal: u64,
+    pub waypoints: [WireWaypoint; GOAL_WAYPOINTS],
+}
+
+impl GoalRequest {
+    pub const FOLLOW: u32 = 1;
+    pub const STOP: u32 = 2;
+}
+
+/// A response of the command service (`tdc::GoalResponse.v1`): a FOLLOW gets
+/// `accepted` or `refused`, then one of `succeeded`, `aborted`, `preempted`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::GoalResponse.v1"))]
+pub struct GoalResponse {
+    pub goal: u64,
+    /// One of the `GoalResponse` result constants.
+    pub result: u32,
+    pub reserved: u32,
+    /// The period it happened at (accepted: the goal's first).
+    pub cycle: u64,
+    /// Why (refused, aborted), UTF-8, NUL-padded.
+    pub reason: [u8; REASON_BYTES],
+}
+
+impl GoalResponse {
+    pub const ACCEPTED: u32 = 1;
+    pub const REFUSED: u32 = 2;
+    pub const SUCCEEDED: u32 = 3;
+    pub const ABORTED: u32 = 4;
+    pub const PREEMPTED: u32 = 5;
+    /// A STOP done: at rest, holding.
+    pub const STOPPED: u32 = 6;
+
+    pub fn new(goal: u64, result: u32, cycle: u64, reason: &str) -> Self {
+        Self {
+            goal,
+            result,
+            reserved: 0,
+            cycle,
+            reason: fixed_bytes(reason),
+        }
+    }
+
+    pub fn result_name(&self) -> &'static str {
+        match self.result {
+            Self::ACCEPTED => "accepted",
+            Self::REFUSED => "refused",
+            Self::SUCCEEDED => "succeeded",
+            Self::ABORTED => "aborted",
+            Self::PREEMPTED => "preempted",
+            Self::STOPPED => "stopped",
+            _ => "?",
+        }
+    }
+
+    pub fn reason(&self) -> &str {
+        fixed_str(&self.reason)
+    }
+
+    /// Whether no further response follows for its goal.
+    pub fn is_final(&self) -> bool {
+        self.result != Self::ACCEPTED
+    }
+}
+
 /// Bytes of a device error's detail text on the wire.
 pub const DETAIL_BYTES: usize = 48;
 

@@ -5,6 +5,10 @@
 //! - `tdcctl watch [--json] [--count N] [--interval-ms MS]`: the state, a few times a
 //!   second (every sample with `--interval-ms 0`), with the samples this monitor missed.
 //! - `tdcctl estop`: raise the emergency stop on the prefix.
+//! - `tdcctl move --to q1,q2,… [--duration-s S]`, `tdcctl trajectory FILE.csv`,
+//!   `tdcctl stop`: goals for a serving controller (`controller --serve`); each waits
+//!   for the goal's end and exits 0 (succeeded, stopped), 1 (refused), 2 (aborted) or
+//!   3 (preempted).
 //!
 //! Every command takes `--service-prefix` (default `tdc`) and exits non-zero with the
 //! reason when it cannot do what was asked.
@@ -13,10 +17,11 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand};
-use hal::StateSample;
 use hal::ipc::IpcConfig;
+use hal::ipc::command::CommandClient;
 use hal::ipc::stream::StateMonitor;
 use hal::message::fixed_str;
+use hal::{GoalRequest, GoalResponse, StateSample, WireWaypoint};
 
 #[derive(Debug, Parser)]
 #[command(version, about = "Command-line client of a running TDC controller")]
@@ -54,6 +59,88 @@ enum Command {
     /// Raise the emergency stop: every controller and drive on the prefix goes to its
     /// safe output at once, latched.
     Estop,
+    /// Move every joint to the given positions (SI, comma-separated) in --duration-s,
+    /// from where the reference is (a serving controller; preempts a running goal).
+    Move {
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_negative_numbers = true,
+            required = true
+        )]
+        to: Vec<f64>,
+        #[arg(long, default_value_t = 2.0)]
+        duration_s: f64,
+        /// Return once the goal is accepted, without waiting for its end.
+        #[arg(long)]
+        no_wait: bool,
+    },
+    /// Follow the waypoints of a CSV file (header `t_s,<axis name>,…`, positions SI,
+    /// optional `_vel`/`_acc` columns; times from now), up to 16 waypoints.
+    Trajectory {
+        file: std::path::PathBuf,
+        #[arg(long)]
+        no_wait: bool,
+    },
+    /// A controlled stop of the motion; the controller then holds.
+    Stop,
+}
+
+/// Exit codes of a goal's end.
+fn exit_code(r: &GoalResponse) -> u8 {
+    match r.result {
+        GoalResponse::SUCCEEDED | GoalResponse::STOPPED | GoalResponse::ACCEPTED => 0,
+        GoalResponse::ABORTED => 2,
+        GoalResponse::PREEMPTED => 3,
+        _ => 1,
+    }
+}
+
+/// Sends a goal and prints its responses until its end (or its acceptance).
+fn send_goal(
+    config: &IpcConfig,
+    request: &GoalRequest,
+    no_wait: bool,
+    as_json: bool,
+) -> Result<u8, String> {
+    let client = CommandClient::open(config).map_err(|e| e.to_string())?;
+    if !client.server_present() {
+        return Err(format!(
+            "no controller serves goals on service prefix {} (is it running with --serve?)",
+            config.service_prefix
+        ));
+    }
+    let pending = client.send(request).map_err(|e| e.to_string())?;
+    loop {
+        match pending
+            .next(Duration::from_secs(5))
+            .map_err(|e| e.to_string())?
+        {
+            Some(r) => {
+                #[allow(clippy::print_stdout)]
+                {
+                    if as_json {
+                        println!(
+                            "{}",
+                            serde_json::json!({"goal": r.goal, "result": r.result_name(),
+                                "cycle": r.cycle, "reason": r.reason()})
+                        );
+                    } else if r.reason().is_empty() {
+                        println!("{} at cycle {}", r.result_name(), r.cycle);
+                    } else {
+                        println!("{} at cycle {}: {}", r.result_name(), r.cycle, r.reason());
+                    }
+                }
+                if r.is_final() || no_wait {
+                    return Ok(exit_code(&r));
+                }
+            }
+            None if !pending.is_connected() => {
+                return Err("the controller ended the goal without a result (it stopped?)".into());
+            }
+            None => {}
+        }
+    }
 }
 
 fn json(s: &StateSample, lost: u64) -> serde_json::Value {
@@ -106,9 +193,87 @@ fn print(s: &StateSample, lost: u64, as_json: bool) {
     }
 }
 
-fn run(cli: &Cli) -> Result<(), String> {
+fn run(cli: &Cli) -> Result<u8, String> {
     let config = IpcConfig::new(&cli.service_prefix);
+    let goal_id = u64::from(std::process::id());
     match &cli.command {
+        Command::Move {
+            to,
+            duration_s,
+            no_wait,
+        } => {
+            if !(duration_s.is_finite() && *duration_s > 0.0 && *duration_s <= 3600.0) {
+                return Err(format!("--duration-s {duration_s}: must be in (0, 3600]"));
+            }
+            if to.len() > hal::MAX_AXES || to.iter().any(|x| !x.is_finite()) {
+                return Err(format!("--to {to:?}: one finite position per joint"));
+            }
+            let mut request = GoalRequest {
+                kind: GoalRequest::FOLLOW,
+                count: 1,
+                goal: goal_id,
+                waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
+            };
+            request.waypoints[0].t_s = *duration_s;
+            request.waypoints[0].pos[..to.len()].copy_from_slice(to);
+            send_goal(&config, &request, *no_wait, cli.json)
+        }
+        Command::Trajectory { file, no_wait } => {
+            // The axis names come from the controller's own state stream.
+            let mut monitor = StateMonitor::open(&config).map_err(|e| e.to_string())?;
+            let s = monitor
+                .latest(Duration::from_secs(2))
+                .map_err(|e| e.to_string())?
+                .ok_or_else(|| {
+                    format!(
+                        "no controller publishes its state on service prefix {}",
+                        cli.service_prefix
+                    )
+                })?;
+            let names: Vec<&str> = s.joint[..(s.axes as usize).min(hal::MAX_AXES)]
+                .iter()
+                .map(|j| fixed_str(&j.name))
+                .collect();
+            let label = file.display().to_string();
+            let text = std::fs::read_to_string(file).map_err(|e| format!("{label}: {e}"))?;
+            let waypoints = controller::plan::parse_csv(&label, &text, &names).map_err(|e| e.0)?;
+            if waypoints.len() > hal::message::GOAL_WAYPOINTS {
+                return Err(format!(
+                    "{label}: {} waypoints: one goal carries at most {} (longer trajectories \
+                     in several messages are not built yet)",
+                    waypoints.len(),
+                    hal::message::GOAL_WAYPOINTS
+                ));
+            }
+            let mut request = GoalRequest {
+                kind: GoalRequest::FOLLOW,
+                count: waypoints.len() as u32,
+                goal: goal_id,
+                waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
+            };
+            for (w, from) in request.waypoints.iter_mut().zip(&waypoints) {
+                w.t_s = from.t_s;
+                w.pos = from.pos;
+                if let Some(v) = from.vel {
+                    w.vel = v;
+                    w.has |= 1;
+                }
+                if let Some(a) = from.acc {
+                    w.acc = a;
+                    w.has |= 2;
+                }
+            }
+            send_goal(&config, &request, *no_wait, cli.json)
+        }
+        Command::Stop => {
+            let request = GoalRequest {
+                kind: GoalRequest::STOP,
+                count: 0,
+                goal: goal_id,
+                waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
+            };
+            send_goal(&config, &request, false, cli.json)
+        }
         Command::Estop => {
             let n = hal::ipc::estop::raise(&config).map_err(|e| e.to_string())?;
             if n == 0 {
@@ -121,7 +286,7 @@ fn run(cli: &Cli) -> Result<(), String> {
                 "emergency stop raised on {} ({n} watching)",
                 cli.service_prefix
             );
-            Ok(())
+            Ok(0)
         }
         Command::Status { timeout_s } => {
             if !(timeout_s.is_finite() && *timeout_s > 0.0 && *timeout_s <= 3600.0) {
@@ -134,7 +299,7 @@ fn run(cli: &Cli) -> Result<(), String> {
             {
                 Some(s) => {
                     print(&s, 0, cli.json);
-                    Ok(())
+                    Ok(0)
                 }
                 None => Err(format!(
                     "no controller published its state on service prefix {} within {timeout_s} s",
@@ -172,12 +337,12 @@ fn run(cli: &Cli) -> Result<(), String> {
                         print(&s, monitor.lost(), cli.json);
                         printed += 1;
                         if *count > 0 && printed >= *count {
-                            return Ok(());
+                            return Ok(0);
                         }
                     }
                     None if last_seen.elapsed() >= idle => {
                         return if any {
-                            Ok(())
+                            Ok(0)
                         } else {
                             Err(format!(
                                 "no controller published its state on service prefix {} \
@@ -200,7 +365,7 @@ fn run(cli: &Cli) -> Result<(), String> {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(&cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE

@@ -50,6 +50,7 @@
 //! SIGINT/SIGTERM (with `ctrlc`) and shuts down by dropping the ends, which removes
 //! every file it created.
 
+pub mod command;
 mod controller_end;
 mod device_end;
 mod endpoint;
@@ -108,6 +109,11 @@ impl IpcConfig {
     /// `"<prefix>/controller/state"`: the controller's state stream (publish-subscribe).
     pub fn state_service(&self) -> String {
         format!("{}/controller/state", self.service_prefix)
+    }
+
+    /// `"<prefix>/controller/command"`: goals for the controller (request-response).
+    pub fn command_service_name(&self) -> String {
+        format!("{}/controller/command", self.service_prefix)
     }
 
     /// `"<prefix>/estop"`: the emergency stop (an event service).

@@ -1,0 +1,189 @@
+//! Goals into a serving controller's loop, and their ends out of it, through bounded
+//! lock-free queues (`rtrb`): the command thread builds and checks a plan (allocating,
+//! off the loop) and hands it over; the loop installs it at a cycle boundary and hands
+//! back the plan it replaced (to be freed off the loop) and what became of each goal.
+//! The loop never waits on the command thread.
+
+use hal::MAX_AXES;
+
+use crate::cycle::{Controller, Goal, NotNow};
+use crate::envelope::Trip;
+use crate::law::Reference;
+use crate::plan::Plan;
+use crate::supervisor::State;
+
+use hal::DriveBackend;
+
+/// A command for the loop, with the command thread's id for it.
+#[derive(Debug)]
+pub enum Command {
+    /// Follow this plan (preempting a running goal).
+    Follow { id: u64, plan: Box<Plan> },
+    /// A controlled stop of the motion, then hold.
+    Halt { id: u64 },
+}
+
+/// What became of a command, from the loop.
+#[derive(Debug)]
+pub enum Event {
+    /// The goal runs from this period on.
+    Accepted {
+        id: u64,
+        cycle: u64,
+    },
+    /// Not taken now (nothing changed).
+    Refused {
+        id: u64,
+        why: NotNow,
+    },
+    Succeeded {
+        id: u64,
+        cycle: u64,
+    },
+    Aborted {
+        id: u64,
+        trip: Trip,
+    },
+    /// Replaced by a newer goal, or ended by a halt, at this period.
+    Preempted {
+        id: u64,
+        cycle: u64,
+    },
+    /// A halt has come to rest; the controller holds.
+    Stopped {
+        id: u64,
+        cycle: u64,
+    },
+    /// A plan the loop no longer uses: freed by the command thread.
+    Done(Box<Plan>),
+}
+
+/// The loop's end.
+#[derive(Debug)]
+pub struct CommandPort {
+    inbox: rtrb::Consumer<Command>,
+    outbox: rtrb::Producer<Event>,
+    reference: rtrb::Producer<(u64, Reference)>,
+    /// The goal running, and the halt under way.
+    goal: Option<u64>,
+    halt: Option<u64>,
+    /// Events that did not fit in the outbox (the command thread stalled): counted;
+    /// a plan among them is leaked rather than freed on the loop.
+    pub lost_events: u64,
+}
+
+/// The command thread's end.
+#[derive(Debug)]
+pub struct CommandThreadEnd {
+    pub inbox: rtrb::Producer<Command>,
+    pub outbox: rtrb::Consumer<Event>,
+    /// The reference of the latest cycle (for the start of the next plan).
+    pub reference: rtrb::Consumer<(u64, Reference)>,
+}
+
+/// A connected pair of ends.
+pub fn channel() -> (CommandPort, CommandThreadEnd) {
+    let (inbox_tx, inbox_rx) = rtrb::RingBuffer::new(16);
+    let (outbox_tx, outbox_rx) = rtrb::RingBuffer::new(256);
+    let (ref_tx, ref_rx) = rtrb::RingBuffer::new(8);
+    (
+        CommandPort {
+            inbox: inbox_rx,
+            outbox: outbox_tx,
+            reference: ref_tx,
+            goal: None,
+            halt: None,
+            lost_events: 0,
+        },
+        CommandThreadEnd {
+            inbox: inbox_tx,
+            outbox: outbox_rx,
+            reference: ref_rx,
+        },
+    )
+}
+
+impl CommandPort {
+    fn send(&mut self, e: Event) {
+        if let Err(rtrb::PushError::Full(e)) = self.outbox.push(e) {
+            self.lost_events += 1;
+            if let Event::Done(plan) = e {
+                // Never free on the loop: the command thread has stopped taking events.
+                std::mem::forget(plan);
+            }
+        }
+    }
+
+    /// Before a cycle: takes at most one command.
+    pub fn before<B: DriveBackend>(&mut self, ctl: &mut Controller<B>) {
+        let Ok(command) = self.inbox.pop() else {
+            return;
+        };
+        let cycle = ctl.cycles();
+        match command {
+            Command::Follow { id, plan } => match ctl.install(plan) {
+                Ok((old, preempted)) => {
+                    if let (true, Some(prev)) = (preempted, self.goal) {
+                        self.send(Event::Preempted { id: prev, cycle });
+                    }
+                    self.goal = Some(id);
+                    self.send(Event::Accepted { id, cycle });
+                    if let Some(old) = old {
+                        self.send(Event::Done(old));
+                    }
+                }
+                Err((plan, why)) => {
+                    self.send(Event::Refused { id, why });
+                    self.send(Event::Done(plan));
+                }
+            },
+            Command::Halt { id } => match ctl.halt() {
+                Ok(running) => {
+                    if let (true, Some(prev)) = (running, self.goal.take()) {
+                        self.send(Event::Preempted { id: prev, cycle });
+                    }
+                    self.halt = Some(id);
+                    self.send(Event::Accepted { id, cycle });
+                }
+                Err(why) => self.send(Event::Refused { id, why }),
+            },
+        }
+    }
+
+    /// After a cycle: the goal's end, a halt at rest, and the reference for the next
+    /// plan's start.
+    pub fn after<B: DriveBackend>(&mut self, ctl: &Controller<B>) {
+        let reference = ctl.last_reference();
+        if let Some(id) = self.goal {
+            match ctl.goal() {
+                Goal::Succeeded { cycle } => {
+                    self.goal = None;
+                    self.send(Event::Succeeded { id, cycle });
+                }
+                Goal::Aborted(trip) => {
+                    self.goal = None;
+                    self.send(Event::Aborted { id, trip });
+                }
+                _ => {}
+            }
+        }
+        if let Some(id) = self.halt
+            && ctl.supervisor().state() == State::Enabled
+        {
+            self.halt = None;
+            self.send(Event::Stopped {
+                id,
+                cycle: ctl.cycles(),
+            });
+        }
+        let _ = self.reference.push((ctl.cycles(), reference));
+    }
+}
+
+/// A reference at rest at `pos`.
+pub fn at_rest(pos: &[f64; MAX_AXES]) -> Reference {
+    Reference {
+        pos: *pos,
+        ..Reference::default()
+    }
+}

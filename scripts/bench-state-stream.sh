@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The real-time loop's timing with monitors on its state stream against none, in one
+# session: the 3-DOF arm (faraman-at2) over iceoryx2, plant-sim apart, run N_MONITORS=0
+# then 3 (`tdcctl watch --interval-ms ${MONITOR_INTERVAL_MS:-0}`: 0 reads every sample), back to back with the same
+# binaries; prints compute and exchange p50/p99 and overruns of both.
+#
+# usage: scripts/bench-state-stream.sh [DURATION_S=20] [BIN_DIR=target/release]
+# Needs root (SCHED_FIFO, mlockall). The drive watchdog is off and the feedback
+# deadline 1 s, as in bench-exchange.sh: this VM's pauses would end a run otherwise.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+duration=${1:-20}
+bin=${2:-target/release}
+out=out/bench-state-stream
+mkdir -p "$out"
+pids=()
+trap 'kill -INT "${pids[@]}" 2>/dev/null || true' EXIT
+for monitors in 0 3; do
+    prefix="bench-stream-$$-$monitors"
+    RUST_LOG=info NO_COLOR=1 "$bin/plant-sim" --preset faraman-at2 --mode realtime \
+        --set runtime.watchdog_ms=0 --service-prefix "$prefix" 2> "$out/plant-$monitors.log" &
+    plant=$!
+    pids=("$plant")
+    "$bin/controller" --preset faraman-at2 --mode realtime --duration-s "$duration" \
+        --set runtime.watchdog_ms=0 --set runtime.feedback_deadline_ms=1000 \
+        --backend iceoryx2 --service-prefix "$prefix" \
+        --summary-json "$out/monitors-$monitors.json" > /dev/null 2> "$out/controller-$monitors.log" &
+    ctl=$!
+    sleep 1
+    for _ in $(seq "$monitors"); do
+        "$bin/tdcctl" --service-prefix "$prefix" --json watch --interval-ms "${MONITOR_INTERVAL_MS:-0}" --idle-s 3 \
+            > /dev/null 2>> "$out/monitors-$monitors.log" &
+        pids+=("$!")
+    done
+    wait "$ctl"
+    kill -INT "$plant"; wait "$plant" || true
+    for p in "${pids[@]:1}"; do wait "$p" || true; done
+done
+python3 - "$out" <<'PY'
+import json, sys
+out = sys.argv[1]
+a = json.load(open(f"{out}/monitors-0.json"))["timing"]
+b = json.load(open(f"{out}/monitors-3.json"))["timing"]
+print(f"{'':22}{'p50 none':>10}{'p50 three':>11}{'p99 none':>10}{'p99 three':>11}{'p99 ratio':>11}  (µs)")
+for k in ("compute", "exchange", "wake_latency"):
+    x, y = a[k], b[k]
+    print(f"{k:22}{x['p50_us']:>10.1f}{y['p50_us']:>11.1f}{x['p99_us']:>10.1f}{y['p99_us']:>11.1f}{y['p99_us'] / max(x['p99_us'], 1e-9):>10.2f}x")
+print(f"overruns per 10 000: none {1e4 * a['overruns'] / max(a['cycles'], 1):.1f}, three {1e4 * b['overruns'] / max(b['cycles'], 1):.1f}")
+PY
