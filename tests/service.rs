@@ -146,3 +146,241 @@ fn tdcctl_status_says_why_it_has_nothing_and_a_ninth_monitor_is_refused() {
     assert!(!out.status.success());
     assert_eq!(shm_files(&config.file_prefix()), Vec::<String>::new());
 }
+
+/// A serving controller (real time, plant-sim as its child) recording to a CSV.
+struct Serving {
+    ctl: Running,
+    prefix: String,
+    record: PathBuf,
+}
+
+fn serve(name: &str, preset: &str, extra: &[&str]) -> Serving {
+    let prefix = unique_prefix(&format!("serve-{name}"));
+    let record = tmp(&format!("serve-{name}.csv"));
+    let mut cmd = bins::controller();
+    cmd.args([
+        "--preset",
+        preset,
+        "--serve",
+        "--backend",
+        "iceoryx2",
+        "--spawn-plant",
+    ])
+    .args(["--service-prefix", &prefix, "--mode", "realtime"])
+    .args(["--set", "runtime.allow_degraded=true"])
+    .args(["--set", "runtime.feedback_deadline_ms=1000"])
+    .arg("--record")
+    .arg(&record);
+    for e in extra {
+        cmd.args(["--set", e]);
+    }
+    let mut ctl = Running::spawn(&mut cmd);
+    ctl.wait_for_line("serving: holding position", PATIENCE);
+    Serving {
+        ctl,
+        prefix,
+        record,
+    }
+}
+
+impl Serving {
+    fn tdcctl(&self, args: &[&str]) -> (Option<i32>, String, String) {
+        let out = bins::tdcctl()
+            .args(["--service-prefix", &self.prefix])
+            .args(args)
+            .output()
+            .expect("tdcctl");
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    }
+
+    fn status(&self) -> serde_json::Value {
+        let (code, out, err) = self.tdcctl(&["--json", "status"]);
+        assert_eq!(code, Some(0), "{err}");
+        serde_json::from_str(out.trim()).expect("status JSON")
+    }
+
+    /// Ctrl-C: a controlled stop, the drive disabled; then the recording's
+    /// (cycle, reference) of axis `axis`, and nothing left in /dev/shm.
+    fn finish(self, axis: usize) -> Vec<(u64, f64)> {
+        self.ctl.signal(bins::SIGINT);
+        let (status, _, log) = self.ctl.finish();
+        assert_eq!(status.code(), Some(130), "{log}");
+        assert_eq!(
+            shm_files(&IpcConfig::new(&self.prefix).file_prefix()),
+            Vec::<String>::new()
+        );
+        let text = std::fs::read_to_string(&self.record).expect("recording");
+        text.lines()
+            .skip(1)
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (
+                    f[1].parse().expect("cycle"),
+                    f[3 + 5 * axis].parse().expect("ref"),
+                )
+            })
+            .collect()
+    }
+}
+
+/// The result word and cycle of the last line `tdcctl` printed for a goal.
+fn result(out: &str) -> (String, u64) {
+    let last = out.lines().last().unwrap_or("");
+    let mut words = last.split_whitespace();
+    let word = words.next().unwrap_or("").to_owned();
+    let cycle = last
+        .split("at cycle ")
+        .nth(1)
+        .and_then(|c| c.split(|ch: char| !ch.is_ascii_digit()).next())
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    (word, cycle)
+}
+
+#[test]
+fn a_served_arm_follows_a_trajectory_preempts_without_a_jump_and_refuses_what_leaves_its_envelope()
+{
+    let s = serve("arm", "faraman-at2", &[]);
+    let status = s.status();
+    assert_eq!(status["state"], "enabled", "{status}");
+    assert_eq!(status["joints"][2]["name"], "elbow");
+    // A trajectory file, times from now, about the arm's home (0, π/4, π).
+    let file = tmp("served.csv");
+    std::fs::write(
+        &file,
+        "t_s,waist,shoulder,elbow\n1.0,0.03,0.80,3.16\n2.0,0.0,0.7853981633974483,3.141592653589793\n",
+    )
+    .expect("file");
+    let (code, out, err) = s.tdcctl(&["trajectory", file.to_str().expect("path")]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.starts_with("accepted at cycle"), "{out}");
+    assert_eq!(result(&out).0, "succeeded", "{out}");
+    // Outside the envelope (the elbow past its soft limit): refused, nothing moves.
+    let before = s.status()["joints"][2]["reference"].as_f64().expect("ref");
+    let (code, out, _) = s.tdcctl(&[
+        "move",
+        "--to",
+        "0,0.7853981633974483,3.6",
+        "--duration-s",
+        "3",
+    ]);
+    assert_eq!(code, Some(1), "{out}");
+    assert!(
+        out.contains("refused") && out.contains("elbow (axis 2)") && out.contains("position_max"),
+        "{out}"
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    let after = s.status()["joints"][2]["reference"].as_f64().expect("ref");
+    assert!(
+        (after - before).abs() < 1e-12,
+        "moved from {before} to {after}"
+    );
+    // A move, preempted mid-way by another toward the other side.
+    let first_out = tmp("first.txt");
+    let mut first = bins::tdcctl()
+        .args(["--service-prefix", &s.prefix, "move"])
+        .args([
+            "--to",
+            "0.05,0.7853981633974483,3.141592653589793",
+            "--duration-s",
+            "2",
+        ])
+        .stdout(std::fs::File::create(&first_out).expect("out"))
+        .spawn()
+        .expect("tdcctl");
+    std::thread::sleep(Duration::from_millis(900));
+    // A negative first position: `--to=…` (clap would read `--to -0.03,…` as a flag).
+    let (code, out, err) = s.tdcctl(&[
+        "move",
+        "--to=-0.03,0.7853981633974483,3.141592653589793",
+        "--duration-s",
+        "1.5",
+    ]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert_eq!(result(&out).0, "succeeded", "{out}");
+    assert_eq!(first.wait().expect("first").code(), Some(3), "preempted");
+    let first_text = std::fs::read_to_string(&first_out).expect("first out");
+    let (word, at) = result(&first_text);
+    assert_eq!(word, "preempted", "{first_text}");
+    let rows = s.finish(0);
+    // The waist's reference around the preemption: velocity and acceleration from the
+    // recorded positions (the cycles say the time between: real-time skips happen).
+    let k = rows
+        .iter()
+        .position(|r| r.0 >= at)
+        .expect("the preemption recorded");
+    let (v, a) = derivatives(&rows);
+    let a_max = 2.0 * 10f64.to_radians() * 1.2566370614359172f64.powi(2) * 3.0;
+    let dv_at = (k.saturating_sub(3)..(k + 3).min(v.len() - 1))
+        .map(|i| (v[i + 1] - v[i]).abs())
+        .fold(0.0, f64::max);
+    let da_at = (k.saturating_sub(3)..(k + 3).min(a.len() - 1))
+        .map(|i| (a[i + 1] - a[i]).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "preemption at cycle {at}: largest |Δv| {dv_at:.3e} rad/s, |Δa| {da_at:.3e} rad/s² per cycle"
+    );
+    // Continuous: a cycle's change of velocity stays under a_max·L, and of acceleration
+    // under 0.01 rad/s² (the moves accelerate at about 0.05 rad/s²: an acceleration
+    // that jumped would change by that much, a velocity that jumped by 1e-2 rad/s).
+    assert!(dv_at <= a_max * 1e-3, "a velocity jump: {dv_at}");
+    assert!(da_at <= 0.01, "an acceleration jump: {da_at}");
+}
+
+/// Velocity and acceleration of (cycle, position) rows, per row, by differences over
+/// the recorded time between (1 ms per cycle).
+fn derivatives(rows: &[(u64, f64)]) -> (Vec<f64>, Vec<f64>) {
+    let mut v = vec![0.0; rows.len()];
+    for i in 1..rows.len() {
+        let dt = (rows[i].0 - rows[i - 1].0).max(1) as f64 * 1e-3;
+        v[i] = (rows[i].1 - rows[i - 1].1) / dt;
+    }
+    let mut a = vec![0.0; rows.len()];
+    for i in 1..rows.len() {
+        let dt = (rows[i].0 - rows[i - 1].0).max(1) as f64 * 1e-3;
+        a[i] = (v[i] - v[i - 1]) / dt;
+    }
+    (v, a)
+}
+
+#[test]
+fn a_disturbance_that_breaks_a_goals_path_tolerance_aborts_it_and_the_service_holds() {
+    // The pendulum, a 2 mrad path tolerance, a 150 N·m push (past the 100 N·m the drive
+    // gives: the law cannot reject it) from t = 3 s for 30 ms (and a feedback_step_max
+    // that lets the pushed axis move fast: not this test's subject): a
+    // 2 s move begun about t = 2 s is aborted with the reason, a controlled stop brings
+    // the reference to rest, the service holds there (enabled, not faulted), and a
+    // move after the push succeeds.
+    let s = serve(
+        "push",
+        "pendulum",
+        &[
+            "controller.joint.0.path_tolerance=0.002",
+            "controller.joint.0.feedback_step_max=0.01",
+            r#"plant.fault=[{kind="torque_step", at_s=3.0, duration_s=0.03, value=130.0}]"#,
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    let (code, out, err) = s.tdcctl(&["move", "--to", "0.1", "--duration-s", "2"]);
+    assert_eq!(code, Some(2), "{out}{err}");
+    assert!(
+        out.contains("aborted") && out.contains("axis 0 path_tolerance"),
+        "{out}"
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    let status = s.status();
+    assert_eq!(status["state"], "enabled", "holding, not faulted: {status}");
+    let (code, out, err) = s.tdcctl(&["move", "--to", "0.0", "--duration-s", "1"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert_eq!(result(&out).0, "succeeded");
+    let (code, out, _) = s.tdcctl(&["stop"]);
+    assert_eq!(code, Some(0));
+    assert_eq!(result(&out).0, "stopped", "{out}");
+    let rows = s.finish(0);
+    assert!(rows.len() > 3000);
+}
