@@ -72,6 +72,79 @@ fn following_a_waypoint_plan_allocates_nothing() {
 }
 
 #[test]
+fn a_serving_loop_taking_goals_allocates_nothing() {
+    // The serving loop's side of the command queues: taking a plan built elsewhere,
+    // installing it from the current reference (preempting the one running), handing
+    // back the old one and the goals' ends, a halt and its stop: no heap call.
+    use controller::command::{self, Command};
+    let p = preset("faraman-at2", &[]);
+    let mut ctl = in_process(&p);
+    ctl.serve();
+    let (mut port, mut end) = command::channel();
+    let plan = |t: f64, dq: f64| {
+        let mut pos = [0.0; hal::MAX_AXES];
+        pos[..3].copy_from_slice(&[dq, std::f64::consts::FRAC_PI_4, std::f64::consts::PI]);
+        let w = [controller::plan::Waypoint {
+            t_s: t,
+            pos,
+            vel: None,
+            acc: None,
+        }];
+        Box::new(controller::plan::Plan::new(&ctl.last_reference(), &w, 3).expect("plan"))
+    };
+    let first = plan(1.0, 0.02);
+    let mut second = Some(plan(0.5, -0.01));
+    end.inbox
+        .push(Command::Follow { id: 1, plan: first })
+        .expect("queued");
+    let (n, ok) = count(|| {
+        let mut ok = true;
+        for k in 0..3000 {
+            // Staged from this thread: the queue's push does not allocate either.
+            if k == 300
+                && let Some(p) = second.take()
+            {
+                let _ = end.inbox.push(Command::Follow { id: 2, plan: p });
+            }
+            if k == 2000 {
+                let _ = end.inbox.push(Command::Halt { id: 3 });
+            }
+            port.before(&mut ctl);
+            ok &= ctl.cycle(&NoClock).is_ok();
+            port.after(&ctl);
+        }
+        ok
+    });
+    assert!(ok);
+    assert_eq!(n, 0, "{n} allocations in 3000 serving cycles");
+    // And it did what it was asked, in order.
+    let mut seen = Vec::new();
+    while let Ok(e) = end.outbox.pop() {
+        seen.push(match e {
+            command::Event::Accepted { id, .. } => format!("accepted {id}"),
+            command::Event::Preempted { id, .. } => format!("preempted {id}"),
+            command::Event::Succeeded { id, .. } => format!("succeeded {id}"),
+            command::Event::Stopped { id, .. } => format!("stopped {id}"),
+            command::Event::Done(_) => "done".into(),
+            other => format!("{other:?}"),
+        });
+    }
+    assert_eq!(
+        seen,
+        [
+            "accepted 1",
+            "done",
+            "preempted 1",
+            "accepted 2",
+            "done",
+            "succeeded 2",
+            "accepted 3",
+            "stopped 3"
+        ]
+    );
+}
+
+#[test]
 fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
     let p = preset("pendulum", &[]);
     let mut ctl = in_process(&p);
