@@ -92,19 +92,31 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
         }];
         Box::new(controller::plan::Plan::new(&ctl.last_reference(), &w, 3).expect("plan"))
     };
-    let first = plan(1.0, 0.02);
+    // (The goals come once the loop runs: before its first cycle the supervisor is
+    // still disabled and refuses them.)
+    let mut first = Some(plan(1.0, 0.02));
     let mut second = Some(plan(0.5, -0.01));
-    end.inbox
-        .push(Command::Follow { id: 1, plan: first })
-        .expect("queued");
     let (n, ok) = count(|| {
         let mut ok = true;
         for k in 0..3000 {
             // Staged from this thread: the queue's push does not allocate either.
+            if k == 5
+                && let Some(p) = first.take()
+            {
+                let _ = end.inbox.push(Command::Follow {
+                    id: 1,
+                    plan: p,
+                    built_at: 5,
+                });
+            }
             if k == 300
                 && let Some(p) = second.take()
             {
-                let _ = end.inbox.push(Command::Follow { id: 2, plan: p });
+                let _ = end.inbox.push(Command::Follow {
+                    id: 2,
+                    plan: p,
+                    built_at: 300,
+                });
             }
             if k == 2000 {
                 let _ = end.inbox.push(Command::Halt { id: 3 });
@@ -193,4 +205,38 @@ fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
     assert_eq!(rows + lost, timing.cycles, "rows {rows} + lost {lost}");
     assert_eq!(timing.cycles + timing.skipped_periods, ctl.cycles());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn publishing_the_state_stream_allocates_nothing_on_the_loop() {
+    // The loop's side of the state stream is a copy into a queue; iceoryx2's loan and
+    // its connection updates (a monitor coming, going) happen on the publisher thread.
+    use controller::runtime::Observer as _;
+    let prefix = tdc_tests::rig::unique_prefix("alloc-stream");
+    let config = hal::ipc::IpcConfig::new(&prefix);
+    let mut stream = controller::stream::StateStream::open(&config, &["joint1"]).expect("stream");
+    let mut monitor = hal::ipc::stream::StateMonitor::open(&config).expect("monitor");
+    let record = controller::CycleRecord::default();
+    let (n, ()) = count(|| {
+        for _ in 0..2000 {
+            stream.cycle(&record, 0);
+        }
+    });
+    assert_eq!(n, 0, "{n} allocations in 2000 samples");
+    // And they reach a monitor.
+    let mut got = 0;
+    let end = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    while got < 100 && std::time::Instant::now() < end {
+        while let Ok(Some(_)) = monitor.try_next() {
+            got += 1;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    assert!(got >= 100, "{got} samples reached the monitor");
+    drop(monitor);
+    drop(stream);
+    assert_eq!(
+        tdc_tests::rig::shm_files(&config.file_prefix()),
+        Vec::<String>::new()
+    );
 }

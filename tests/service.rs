@@ -119,7 +119,7 @@ fn tdcctl_status_says_why_it_has_nothing_and_a_ninth_monitor_is_refused() {
         .args(["--service-prefix", &prefix, "status", "--timeout-s", "0.3"])
         .output()
         .expect("tdcctl");
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(4), "nothing done");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains(&format!(
@@ -135,7 +135,7 @@ fn tdcctl_status_says_why_it_has_nothing_and_a_ninth_monitor_is_refused() {
         .args(["--service-prefix", &prefix, "status", "--timeout-s", "0.3"])
         .output()
         .expect("tdcctl");
-    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(out.status.code(), Some(4));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("at most 8 monitors watch at once"), "{err}");
     drop(held);
@@ -280,6 +280,15 @@ fn a_served_arm_follows_a_trajectory_preempts_without_a_jump_and_refuses_what_le
         (after - before).abs() < 1e-12,
         "moved from {before} to {after}"
     );
+    // A move that names fewer joints than the arm has: refused before it is sent (a
+    // joint left out would go to 0).
+    let (code, _, err) = s.tdcctl(&["move", "--to", "0.1", "--duration-s", "2"]);
+    assert_eq!(code, Some(4), "{err}");
+    assert!(
+        err.contains("--to gives 1 positions: the controller on")
+            && err.contains("3 joints (waist, shoulder, elbow)"),
+        "{err}"
+    );
     // A move, preempted mid-way by another toward the other side.
     let first_out = tmp("first.txt");
     let mut first = bins::tdcctl()
@@ -383,4 +392,26 @@ fn a_disturbance_that_breaks_a_goals_path_tolerance_aborts_it_and_the_service_ho
     assert_eq!(result(&out).0, "stopped", "{out}");
     let rows = s.finish(0);
     assert!(rows.len() > 3000);
+}
+
+#[test]
+fn a_goal_running_when_the_controller_stops_is_answered_not_left_waiting() {
+    let s = serve("ctrl-c", "pendulum", &[]);
+    let mut long = bins::tdcctl()
+        .args(["--service-prefix", &s.prefix, "move"])
+        .args(["--to", "0.1", "--duration-s", "10"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("tdcctl");
+    std::thread::sleep(Duration::from_millis(800));
+    let _ = s.finish(0);
+    let status = long.wait().expect("tdcctl");
+    let mut out = String::new();
+    std::io::Read::read_to_string(&mut long.stdout.take().expect("stdout"), &mut out)
+        .expect("stdout");
+    assert_eq!(status.code(), Some(2), "aborted\n{out}");
+    assert!(
+        out.contains("aborted") && out.contains("the controller stopped serving"),
+        "{out}"
+    );
 }

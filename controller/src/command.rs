@@ -17,8 +17,13 @@ use hal::DriveBackend;
 /// A command for the loop, with the command thread's id for it.
 #[derive(Debug)]
 pub enum Command {
-    /// Follow this plan (preempting a running goal).
-    Follow { id: u64, plan: Box<Plan> },
+    /// Follow this plan (preempting a running goal), built from the reference of
+    /// period `built_at`.
+    Follow {
+        id: u64,
+        plan: Box<Plan>,
+        built_at: u64,
+    },
     /// A controlled stop of the motion, then hold.
     Halt { id: u64 },
 }
@@ -58,6 +63,10 @@ pub enum Event {
     Done(Box<Plan>),
 }
 
+/// A plan built from a reference more than this many periods old is refused: the loop
+/// would begin it from a state too far from the one it was checked from.
+pub const STALE: u64 = 50;
+
 /// The loop's end.
 #[derive(Debug)]
 pub struct CommandPort {
@@ -85,7 +94,7 @@ pub struct CommandThreadEnd {
 pub fn channel() -> (CommandPort, CommandThreadEnd) {
     let (inbox_tx, inbox_rx) = rtrb::RingBuffer::new(16);
     let (outbox_tx, outbox_rx) = rtrb::RingBuffer::new(256);
-    let (ref_tx, ref_rx) = rtrb::RingBuffer::new(8);
+    let (ref_tx, ref_rx) = rtrb::RingBuffer::new(64);
     (
         CommandPort {
             inbox: inbox_rx,
@@ -121,7 +130,14 @@ impl CommandPort {
         };
         let cycle = ctl.cycles();
         match command {
-            Command::Follow { id, plan } => match ctl.install(plan) {
+            Command::Follow { id, plan, built_at } if cycle.saturating_sub(built_at) > STALE => {
+                self.send(Event::Refused {
+                    id,
+                    why: NotNow::Stale,
+                });
+                self.send(Event::Done(plan));
+            }
+            Command::Follow { id, plan, .. } => match ctl.install(plan) {
                 Ok((old, preempted)) => {
                     if let (true, Some(prev)) = (preempted, self.goal) {
                         self.send(Event::Preempted { id: prev, cycle });
@@ -173,7 +189,7 @@ impl CommandPort {
             self.halt = None;
             self.send(Event::Stopped {
                 id,
-                cycle: ctl.cycles(),
+                cycle: ctl.cycles().saturating_sub(1),
             });
         }
         let _ = self.reference.push((ctl.cycles(), reference));

@@ -258,6 +258,8 @@ pub enum NotNow {
     NotServing,
     Stopping,
     NotCommanding(State),
+    /// Built from a reference too old (the command thread fell behind).
+    Stale,
 }
 
 impl core::fmt::Display for NotNow {
@@ -266,6 +268,10 @@ impl core::fmt::Display for NotNow {
             Self::NotServing => f.write_str("the controller is not serving (controller --serve)"),
             Self::Stopping => f.write_str("a controlled stop is under way: wait for it to end"),
             Self::NotCommanding(s) => write!(f, "the supervisor is {}: not commanding", s.name()),
+            Self::Stale => f.write_str(
+                "the plan was built from a reference too old (the controller's command \
+                 thread fell behind): send it again",
+            ),
         }
     }
 }
@@ -530,9 +536,7 @@ impl<B: DriveBackend> Controller<B> {
         }
         match self.supervisor.state() {
             State::Stopping => return Err((plan, NotNow::Stopping)),
-            State::Enabling | State::Enabled => {}
-            s @ State::Disabled if self.seq > 0 => return Err((plan, NotNow::NotCommanding(s))),
-            State::Disabled => {}
+            State::Enabled => {}
             s => return Err((plan, NotNow::NotCommanding(s))),
         }
         let next = self.source_at(self.cycle);
@@ -551,7 +555,7 @@ impl<B: DriveBackend> Controller<B> {
         }
         match self.supervisor.state() {
             State::Stopping => return Err(NotNow::Stopping),
-            State::Enabling | State::Enabled => {}
+            State::Enabled => {}
             s => return Err(NotNow::NotCommanding(s)),
         }
         let running = self.goal == Goal::Running;

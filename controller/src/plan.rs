@@ -20,6 +20,9 @@ use hal::MAX_AXES;
 
 use crate::law::Reference;
 
+/// Latest waypoint time, s (a day).
+pub const MAX_T_S: f64 = 86_400.0;
+
 /// Most waypoints in one plan.
 pub const MAX_WAYPOINTS: usize = 100_000;
 
@@ -145,11 +148,22 @@ impl Plan {
                     w.t_s
                 ))
             };
-            if !w.t_s.is_finite() {
+            if !(w.t_s.is_finite() && w.t_s <= MAX_T_S) {
                 return Err(Refused(format!(
-                    "waypoint {k}: t_s = {}: must be finite",
+                    "waypoint {k}: t_s = {}: must be a finite time up to {MAX_T_S} s",
                     w.t_s
                 )));
+            }
+            if k + 1 == waypoints.len() {
+                let moving = (0..axes).find(|&i| {
+                    w.vel.is_some_and(|v| v[i] != 0.0) || w.acc.is_some_and(|a| a[i] != 0.0)
+                });
+                if let Some(i) = moving {
+                    return Err(Refused(format!(
+                        "waypoint {k} (the last): axis {i} must end at rest (velocity and \
+                         acceleration 0)"
+                    )));
+                }
             }
             for i in 0..axes {
                 if !w.pos[i].is_finite() {
@@ -332,6 +346,14 @@ impl Plan {
         period_s: f64,
         names: &[&str],
     ) -> Result<(), Refused> {
+        // Every segment spans at least a period: one shorter would go unsampled, and the
+        // reference would step in a cycle.
+        if let Some(s) = self.segments.iter().find(|s| s.t1 - s.t0 < period_s) {
+            return Err(Refused(format!(
+                "the waypoints at t_s = {} and {} are closer than one control period ({period_s} s)",
+                s.t0, s.t1
+            )));
+        }
         let n = (self.duration_s() / period_s).ceil() as u64 + 1;
         for k in 0..=n {
             let t = (k as f64 * period_s).min(self.duration_s());

@@ -45,6 +45,12 @@ impl Drop for CommandThread {
 
 /// The waypoints of a FOLLOW request, or why they are refused.
 pub fn waypoints(request: &GoalRequest, axes: usize) -> Result<Vec<Waypoint>, String> {
+    if request.axes as usize != axes {
+        return Err(format!(
+            "the goal gives {} joints, this controller has {axes}",
+            request.axes
+        ));
+    }
     let n = request.count as usize;
     if n == 0 || n > request.waypoints.len() {
         return Err(format!(
@@ -97,13 +103,19 @@ impl CommandThread {
                 let mut next_id = 0u64;
                 // id → (the request being answered, the client's goal id)
                 let mut open: HashMap<u64, (ActiveGoal, u64)> = HashMap::new();
-                let mut latest: Option<Reference> = None;
+                let mut latest: Option<(u64, Reference)> = None;
                 let names: Vec<&str> = limits.names.iter().map(String::as_str).collect();
-                while !quit_flag.load(Ordering::Relaxed) {
-                    while let Ok((_, r)) = end.reference.pop() {
+                loop {
+                    let quitting = quit_flag.load(Ordering::Relaxed);
+                    // Kept drained: the loop's newest reference must find room.
+                    while let Ok(r) = end.reference.pop() {
                         latest = Some(r);
                     }
                     while let Ok(Some(request)) = server.receive() {
+                        // The newest reference, for this request's plan.
+                        while let Ok(r) = end.reference.pop() {
+                            latest = Some(r);
+                        }
                         next_id += 1;
                         let id = next_id;
                         let goal = request.payload().goal;
@@ -113,9 +125,13 @@ impl CommandThread {
                                 &GoalResponse::new(goal, GoalResponse::REFUSED, 0, why),
                             );
                         };
+                        if quitting {
+                            refuse("the controller is stopping");
+                            continue;
+                        }
                         match request.payload().kind {
                             GoalRequest::FOLLOW => {
-                                let Some(start) = latest else {
+                                let Some((built_at, start)) = latest else {
                                     refuse("the controller has not started its loop yet");
                                     continue;
                                 };
@@ -131,14 +147,12 @@ impl CommandThread {
                                 match plan {
                                     Err(why) => refuse(&why),
                                     Ok(plan) => {
-                                        if end
-                                            .inbox
-                                            .push(Command::Follow {
-                                                id,
-                                                plan: Box::new(plan),
-                                            })
-                                            .is_err()
-                                        {
+                                        let command = Command::Follow {
+                                            id,
+                                            plan: Box::new(plan),
+                                            built_at,
+                                        };
+                                        if end.inbox.push(command).is_err() {
                                             refuse("the controller is busy: try again");
                                             continue;
                                         }
@@ -195,7 +209,23 @@ impl CommandThread {
                             open.remove(&id);
                         }
                     }
-                    std::thread::sleep(Duration::from_millis(1));
+                    if quitting {
+                        // The loop has ended (a fault, Ctrl-C, the e-stop): every goal
+                        // still open learns it, none is left waiting.
+                        for (_, (request, goal)) in open.drain() {
+                            let _ = respond(
+                                &request,
+                                &GoalResponse::new(
+                                    goal,
+                                    GoalResponse::ABORTED,
+                                    0,
+                                    "the controller stopped serving (see its log and summary)",
+                                ),
+                            );
+                        }
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
                 }
             })
             .map_err(|e| IpcError::Service {

@@ -1,7 +1,17 @@
 //! The state stream's controller end: every cycle's record as a
-//! [`hal::StateSample`] on `P/controller/state`, for any number of monitors up to
-//! [`hal::ipc::stream::MAX_MONITORS`]. The loop never waits on them
-//! ([`hal::ipc::stream`]); a failed send is counted, never retried.
+//! [`hal::StateSample`] on `P/controller/state`, for up to
+//! [`hal::ipc::stream::MAX_MONITORS`] monitors.
+//!
+//! The loop only copies the sample into a bounded lock-free queue (`rtrb`); a publisher
+//! thread, not real-time, sends it. iceoryx2's send loans a block per sample and, when
+//! a monitor has come or gone, opens or closes its connection (shared memory, heap):
+//! none of that runs on the loop. A sample that finds the queue full is dropped and
+//! counted; the monitors see it as a gap in `seq` as well.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
 
 use hal::ipc::stream::StatePublisher;
 use hal::ipc::{IpcConfig, IpcError};
@@ -11,40 +21,107 @@ use hal::{JointState, MAX_AXES, StateSample};
 use crate::cycle::CycleRecord;
 use crate::runtime::Observer;
 
-/// Publishes the loop's cycles.
+/// Samples the queue to the publisher thread holds.
+const QUEUE: usize = 1024;
+
+/// The loop's end of the state stream; the publisher thread stops when it is dropped.
 #[derive(Debug)]
 pub struct StateStream {
-    publisher: StatePublisher,
+    queue: rtrb::Producer<StateSample>,
     names: [[u8; NAME_BYTES]; MAX_AXES],
     axes: usize,
-    failed: u64,
+    dropped: u64,
+    seq: u64,
+    quit: Arc<AtomicBool>,
+    failed: Arc<AtomicU64>,
+    handle: Option<JoinHandle<()>>,
 }
 
 impl StateStream {
-    /// Opens the prefix's state service for publishing (refused if another controller
-    /// publishes there).
+    /// Opens the prefix's state service for publishing, on its own thread (refused if
+    /// another controller publishes there).
     pub fn open(config: &IpcConfig, axis_names: &[&str]) -> Result<Self, IpcError> {
         let mut names = [[0; NAME_BYTES]; MAX_AXES];
         for (slot, name) in names.iter_mut().zip(axis_names) {
             *slot = fixed_bytes(name);
         }
-        Ok(Self {
-            publisher: StatePublisher::open(config)?,
+        let (queue, mut samples) = rtrb::RingBuffer::<StateSample>::new(QUEUE);
+        let quit = Arc::new(AtomicBool::new(false));
+        let failed = Arc::new(AtomicU64::new(0));
+        let (opened_tx, opened_rx) = std::sync::mpsc::channel();
+        let (thread_quit, thread_failed, thread_config) =
+            (Arc::clone(&quit), Arc::clone(&failed), config.clone());
+        let handle = std::thread::Builder::new()
+            .name("state-stream".into())
+            .spawn(move || {
+                // iceoryx2's ports stay on the thread that made them.
+                let mut publisher = match StatePublisher::open(&thread_config) {
+                    Ok(p) => {
+                        let _ = opened_tx.send(Ok(()));
+                        p
+                    }
+                    Err(e) => {
+                        let _ = opened_tx.send(Err(e));
+                        return;
+                    }
+                };
+                loop {
+                    let quitting = thread_quit.load(Ordering::Relaxed);
+                    while let Ok(s) = samples.pop() {
+                        if publisher.publish(&s).is_err() {
+                            thread_failed.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    if quitting {
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_micros(500));
+                }
+            })
+            .map_err(|e| IpcError::Service {
+                service: config.state_service(),
+                reason: format!("cannot start the publisher thread: {e}"),
+            })?;
+        let opened = opened_rx.recv().unwrap_or_else(|_| {
+            Err(IpcError::Service {
+                service: config.state_service(),
+                reason: "the publisher thread ended at start".into(),
+            })
+        });
+        let stream = Self {
+            queue,
             names,
             axes: axis_names.len().min(MAX_AXES),
-            failed: 0,
-        })
+            dropped: 0,
+            seq: 0,
+            quit,
+            failed,
+            handle: Some(handle),
+        };
+        opened.map(|()| stream)
     }
 
-    /// Samples published, and sends that failed.
-    pub fn counts(&self) -> (u64, u64) {
-        (self.publisher.published(), self.failed)
+    /// Samples dropped because the queue to the publisher was full, and sends that
+    /// failed.
+    pub fn losses(&self) -> (u64, u64) {
+        (self.dropped, self.failed.load(Ordering::Relaxed))
+    }
+}
+
+impl Drop for StateStream {
+    fn drop(&mut self) {
+        self.quit.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
     }
 }
 
 impl Observer for StateStream {
     fn cycle(&mut self, r: &CycleRecord, overruns: u64) {
+        self.seq += 1;
         let mut s = StateSample {
+            seq: self.seq,
             cycle: r.cycle,
             t_s: r.t_s,
             state: r.state.code(),
@@ -67,8 +144,8 @@ impl Observer for StateStream {
                 name: self.names[i],
             };
         }
-        if self.publisher.publish(&s).is_err() {
-            self.failed += 1;
+        if self.queue.push(s).is_err() {
+            self.dropped += 1;
         }
     }
 }

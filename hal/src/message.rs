@@ -301,6 +301,9 @@ pub struct GoalRequest {
     pub count: u32,
     /// The client's id of the goal, echoed in every response.
     pub goal: u64,
+    /// The joints the waypoints give (FOLLOW): must be the controller's.
+    pub axes: u32,
+    pub reserved: u32,
     pub waypoints: [WireWaypoint; GOAL_WAYPOINTS],
 }
 

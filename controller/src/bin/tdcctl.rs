@@ -8,7 +8,8 @@
 //! - `tdcctl move --to q1,q2,… [--duration-s S]`, `tdcctl trajectory FILE.csv`,
 //!   `tdcctl stop`: goals for a serving controller (`controller --serve`); each waits
 //!   for the goal's end and exits 0 (succeeded, stopped), 1 (refused), 2 (aborted) or
-//!   3 (preempted).
+//!   3 (preempted); 4 when nothing could be done (no controller, no answer, a bad
+//!   argument).
 //!
 //! Every command takes `--service-prefix` (default `tdc`) and exits non-zero with the
 //! reason when it cannot do what was asked.
@@ -86,6 +87,25 @@ enum Command {
     Stop,
 }
 
+/// The controller's joint names, from one sample of its state stream (the monitor is
+/// closed again at once: it holds one of the stream's places).
+fn controller_joints(config: &IpcConfig) -> Result<Vec<String>, String> {
+    let mut monitor = StateMonitor::open(config).map_err(|e| e.to_string())?;
+    let s = monitor
+        .latest(Duration::from_secs(2))
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| {
+            format!(
+                "no controller publishes its state on service prefix {}",
+                config.service_prefix
+            )
+        })?;
+    Ok(s.joint[..(s.axes as usize).min(hal::MAX_AXES)]
+        .iter()
+        .map(|j| fixed_str(&j.name).to_owned())
+        .collect())
+}
+
 /// Exit codes of a goal's end.
 fn exit_code(r: &GoalResponse) -> u8 {
     match r.result {
@@ -111,12 +131,17 @@ fn send_goal(
         ));
     }
     let pending = client.send(request).map_err(|e| e.to_string())?;
+    // A live controller answers at once (accepted or refused); one that does not is
+    // gone (a crashed controller's service can still look served).
+    let mut answered = false;
+    let asked = std::time::Instant::now();
     loop {
         match pending
             .next(Duration::from_secs(5))
             .map_err(|e| e.to_string())?
         {
             Some(r) => {
+                answered = true;
                 #[allow(clippy::print_stdout)]
                 {
                     if as_json {
@@ -137,6 +162,9 @@ fn send_goal(
             }
             None if !pending.is_connected() => {
                 return Err("the controller ended the goal without a result (it stopped?)".into());
+            }
+            None if !answered && asked.elapsed() >= Duration::from_secs(5) => {
+                return Err("the controller did not answer within 5 s (is it running?)".into());
             }
             None => {}
         }
@@ -205,13 +233,27 @@ fn run(cli: &Cli) -> Result<u8, String> {
             if !(duration_s.is_finite() && *duration_s > 0.0 && *duration_s <= 3600.0) {
                 return Err(format!("--duration-s {duration_s}: must be in (0, 3600]"));
             }
-            if to.len() > hal::MAX_AXES || to.iter().any(|x| !x.is_finite()) {
-                return Err(format!("--to {to:?}: one finite position per joint"));
+            if to.iter().any(|x| !x.is_finite()) {
+                return Err(format!("--to {to:?}: every position must be finite"));
+            }
+            // One position per joint of the controller it goes to: a joint left out
+            // would be sent to 0.
+            let joints = controller_joints(&config)?;
+            if to.len() != joints.len() {
+                return Err(format!(
+                    "--to gives {} positions: the controller on {} has {} joints ({})",
+                    to.len(),
+                    cli.service_prefix,
+                    joints.len(),
+                    joints.join(", ")
+                ));
             }
             let mut request = GoalRequest {
                 kind: GoalRequest::FOLLOW,
                 count: 1,
                 goal: goal_id,
+                axes: to.len() as u32,
+                reserved: 0,
                 waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
             };
             request.waypoints[0].t_s = *duration_s;
@@ -220,20 +262,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
         }
         Command::Trajectory { file, no_wait } => {
             // The axis names come from the controller's own state stream.
-            let mut monitor = StateMonitor::open(&config).map_err(|e| e.to_string())?;
-            let s = monitor
-                .latest(Duration::from_secs(2))
-                .map_err(|e| e.to_string())?
-                .ok_or_else(|| {
-                    format!(
-                        "no controller publishes its state on service prefix {}",
-                        cli.service_prefix
-                    )
-                })?;
-            let names: Vec<&str> = s.joint[..(s.axes as usize).min(hal::MAX_AXES)]
-                .iter()
-                .map(|j| fixed_str(&j.name))
-                .collect();
+            let joints = controller_joints(&config)?;
+            let names: Vec<&str> = joints.iter().map(String::as_str).collect();
             let label = file.display().to_string();
             let text = std::fs::read_to_string(file).map_err(|e| format!("{label}: {e}"))?;
             let waypoints = controller::plan::parse_csv(&label, &text, &names).map_err(|e| e.0)?;
@@ -249,6 +279,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
                 kind: GoalRequest::FOLLOW,
                 count: waypoints.len() as u32,
                 goal: goal_id,
+                axes: names.len() as u32,
+                reserved: 0,
                 waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
             };
             for (w, from) in request.waypoints.iter_mut().zip(&waypoints) {
@@ -270,6 +302,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
                 kind: GoalRequest::STOP,
                 count: 0,
                 goal: goal_id,
+                axes: 0,
+                reserved: 0,
                 waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
             };
             send_goal(&config, &request, false, cli.json)
@@ -368,7 +402,9 @@ fn main() -> ExitCode {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::FAILURE
+            // 4: nothing was done (no controller, no answer, a transport error), apart
+            // from 1 (refused) for scripts.
+            ExitCode::from(4)
         }
     }
 }

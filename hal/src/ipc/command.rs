@@ -73,6 +73,13 @@ fn open<P>(
             service: name.clone(),
             reason: format!("{e:?}"),
         })?;
+    let c = service.static_config();
+    if c.max_servers() != 1 {
+        return Err(IpcError::Incompatible {
+            service: name,
+            found: format!("max_servers {}", c.max_servers()),
+        });
+    }
     let port = make(&service)?;
     Ok(Opened {
         port,

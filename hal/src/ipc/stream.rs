@@ -74,14 +74,23 @@ fn open<P>(
             reason: format!("{e:?}"),
         })?;
     let c = service.static_config();
-    if c.max_publishers() != 1 || !c.has_safe_overflow() {
-        // Made by someone else with room for a second publisher, or one that blocks
-        // the publisher on a full subscriber: refused.
+    if c.max_publishers() != 1
+        || c.max_subscribers() != MAX_MONITORS
+        || c.history_size() != 0
+        || c.subscriber_max_buffer_size() != BUFFER
+        || !c.has_safe_overflow()
+    {
+        // Made by someone else with room for a second publisher, history delivered on
+        // the publisher's send, or a publisher blocked by a full subscriber: refused.
         return Err(IpcError::Incompatible {
             service: name,
             found: format!(
-                "max_publishers {}, safe overflow {}",
+                "max_publishers {}, max_subscribers {}, history_size {}, buffer {}, safe \
+                 overflow {}",
                 c.max_publishers(),
+                c.max_subscribers(),
+                c.history_size(),
+                c.subscriber_max_buffer_size(),
                 c.has_safe_overflow()
             ),
         });
@@ -128,12 +137,13 @@ impl StatePublisher {
         Ok(Self { opened, seq: 0 })
     }
 
-    /// Publishes `sample` (its `seq` set here). Never waits: a monitor that is behind
-    /// loses its oldest sample. One heap block inside iceoryx2's loan, as every send.
+    /// Publishes `sample` as it is (its `seq` is the caller's: 1, 2, 3… so that a
+    /// monitor counts the gaps). Never waits: a monitor that is behind loses its oldest
+    /// sample. iceoryx2 loans a heap block per sample and updates its connections when
+    /// a monitor has come or gone: not for a real-time thread.
     pub fn publish(&mut self, sample: &StateSample) -> Result<(), HalError> {
         self.seq += 1;
-        let mut s = *sample;
-        s.seq = self.seq;
+        let s = *sample;
         let loaned = self
             .opened
             .port
