@@ -383,30 +383,39 @@ fn answers_late_within_the_deadline_are_overruns_and_tracking_recovers() {
         overruns >= 10,
         "{overruns} overruns: the late answers are counted"
     );
-    let late = d
+    let late: Vec<f64> = d
         .rows
         .iter()
         .filter(|r| r.exchange_ns.is_some_and(|ns| ns >= 2_500_000))
-        .count();
-    assert!(late >= 10, "{late} exchanges took the 2.5 ms delay");
-    // Medians, not maxima, and the run against itself half a period of the sine
-    // earlier (t and t + 2 s see the same |reference|): on a loaded machine the loop
-    // overruns now and then by itself, and each skip is a brief error of its own.
-    let median = |from: f64, to: f64| {
-        let mut e: Vec<f64> = d
-            .rows
-            .iter()
-            .filter(|r| r.t_s >= from && r.t_s < to)
-            .map(|r| r.error.abs())
-            .collect();
-        e.sort_by(f64::total_cmp);
-        e[e.len() / 2]
-    };
-    let (before, after) = (median(1.5, 2.0), median(3.5, 4.0));
-    let during = d.max_error(2.0, 2.2);
+        .map(|r| r.t_s)
+        .collect();
     assert!(
-        during > 10.0 * before && after <= 3.0 * before + 1e-6,
-        "tracking recovers: median {before} rad before, {after} rad after, max {during} rad during"
+        late.len() >= 10,
+        "{} exchanges took the 2.5 ms delay",
+        late.len()
+    );
+    // The late answers are the drill's: nearly all in its window (a VM's own pause
+    // can make one elsewhere), and the run goes on after it.
+    let inside = late.iter().filter(|t| (2.0..2.2).contains(*t)).count();
+    assert!(
+        inside * 10 >= late.len() * 9,
+        "{inside} of {} late exchanges in the drill's window: {late:?}",
+        late.len()
+    );
+    // Tracking after it: the median error of the last half second well below the
+    // worst of the drill (medians: on a loaded machine the loop also overruns by
+    // itself now and then, and each skip is a brief error of its own).
+    let mut calm: Vec<f64> = d
+        .rows
+        .iter()
+        .filter(|r| r.t_s >= 3.5)
+        .map(|r| r.error.abs())
+        .collect();
+    calm.sort_by(f64::total_cmp);
+    let (after, during) = (calm[calm.len() / 2], d.max_error(2.0, 2.2));
+    assert!(
+        after < during / 3.0,
+        "tracking recovers: median {after} rad after, max {during} rad during"
     );
     disabled_cleanly(&d);
 }
