@@ -289,7 +289,7 @@ fn a_served_arm_follows_a_trajectory_preempts_without_a_jump_and_refuses_what_le
             && err.contains("3 joints (waist, shoulder, elbow)"),
         "{err}"
     );
-    // A move, preempted mid-way by another toward the other side.
+    // A 4 s move, preempted mid-way (0.9 s in) by another toward the other side.
     let first_out = tmp("first.txt");
     let mut first = bins::tdcctl()
         .args(["--service-prefix", &s.prefix, "move"])
@@ -297,7 +297,7 @@ fn a_served_arm_follows_a_trajectory_preempts_without_a_jump_and_refuses_what_le
             "--to",
             "0.05,0.7853981633974483,3.141592653589793",
             "--duration-s",
-            "2",
+            "4",
         ])
         .stdout(std::fs::File::create(&first_out).expect("out"))
         .spawn()
@@ -362,7 +362,7 @@ fn a_disturbance_that_breaks_a_goals_path_tolerance_aborts_it_and_the_service_ho
     // The pendulum, a 2 mrad path tolerance, a 150 N·m push (past the 100 N·m the drive
     // gives: the law cannot reject it) from t = 3 s for 30 ms (and a feedback_step_max
     // that lets the pushed axis move fast: not this test's subject): a
-    // 2 s move begun about t = 2 s is aborted with the reason, a controlled stop brings
+    // move under way then is aborted with the reason, a controlled stop brings
     // the reference to rest, the service holds there (enabled, not faulted), and a
     // move after the push succeeds.
     let s = serve(
@@ -374,8 +374,10 @@ fn a_disturbance_that_breaks_a_goals_path_tolerance_aborts_it_and_the_service_ho
             r#"plant.fault=[{kind="torque_step", at_s=3.0, duration_s=0.03, value=130.0}]"#,
         ],
     );
-    std::thread::sleep(Duration::from_millis(1500));
-    let (code, out, err) = s.tdcctl(&["move", "--to", "0.1", "--duration-s", "2"]);
+    // A long move begun early: the push at drive time 3 s lands inside it however
+    // slowly this machine starts tdcctl.
+    std::thread::sleep(Duration::from_millis(300));
+    let (code, out, err) = s.tdcctl(&["move", "--to", "0.1", "--duration-s", "8"]);
     assert_eq!(code, Some(2), "{out}{err}");
     assert!(
         out.contains("aborted") && out.contains("axis 0 path_tolerance"),
