@@ -538,3 +538,51 @@ fn ctrl_c_begins_a_controlled_stop_that_ends_at_rest_then_disabled() {
         Vec::<String>::new()
     );
 }
+
+#[test]
+fn a_push_past_a_soft_limit_and_a_command_slew_trip_with_their_reactions() {
+    // Measured position past position_max (the reference inside): a controlled stop.
+    // The 1-DOF arm's sine peaks at 0.1745 rad at t = 1 s; the soft limit is put at
+    // 0.18 and a push past the drive's 100 N·m takes the axis over it.
+    let d = drill_with(
+        "soft-limit",
+        r#"{kind="torque_step", at_s=0.95, duration_s=0.05, value=130.0}"#,
+        "lockstep",
+        "3",
+        &[
+            "controller.joint.0.position_max=0.18",
+            "controller.joint.0.feedback_step_max=0.01",
+        ],
+    );
+    assert_eq!(d.code, Some(2), "{}", d.log);
+    let trip = &d.json["trip"];
+    assert_eq!(trip["limit"], "position_max (measured)", "{}", d.json);
+    assert_eq!(trip["reaction"], "controlled stop");
+    assert!(trip["value"].as_f64().expect("value") > 0.18);
+    let at = trip["cycle"].as_u64().expect("cycle");
+    assert!((950..1100).contains(&at), "tripped at cycle {at}");
+    assert_eq!(d.rows.last().map(|r| r.state.as_str()), Some("faulted"));
+    disabled_cleanly(&d);
+    // A command that moves faster than command_slew_per_s: not sent. Here the very
+    // first one (19 N·m from rest, 19 000 N·m/s against 500): the drive is never
+    // enabled, nothing is recorded as sent.
+    let d = drill_with(
+        "slew",
+        "",
+        "lockstep",
+        "3",
+        &["controller.joint.0.command_slew_per_s=500"],
+    );
+    assert_eq!(d.code, Some(2), "{}", d.log);
+    let trip = &d.json["trip"];
+    assert_eq!(trip["limit"], "command_slew_per_s", "{}", d.json);
+    assert_eq!(trip["reaction"], "immediate safe output");
+    assert_eq!(trip["cycle"], 0);
+    assert!(trip["value"].as_f64().expect("value") > 500.0);
+    assert!(d.rows.is_empty(), "nothing sent: {:?}", d.rows.first());
+    assert!(
+        !d.hooks().contains(&"activate".to_owned()),
+        "{:?}",
+        d.hooks()
+    );
+}
