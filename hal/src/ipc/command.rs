@@ -8,14 +8,13 @@ use core::fmt::Debug;
 use std::time::{Duration, Instant};
 
 use iceoryx2::active_request::ActiveRequest;
-use iceoryx2::node::NodeBuilder;
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
 use iceoryx2::port::server::Server;
-use iceoryx2::prelude::{NodeName, PortFactory as _, ServiceName, SignalHandlingMode};
+use iceoryx2::prelude::{PortFactory as _, ServiceName};
 use iceoryx2::service::port_factory::request_response::PortFactory;
 
-use super::endpoint::{Domain, Service};
+use super::endpoint::{Domain, Service, side_node};
 use super::{IpcConfig, IpcError};
 use crate::backend::{ErrorKind, HalError};
 use crate::message::{GoalRequest, GoalResponse};
@@ -40,24 +39,8 @@ fn open<P>(
     node_name: &str,
     make: impl FnOnce(&Factory) -> Result<P, IpcError>,
 ) -> Result<Opened<P>, IpcError> {
-    config.validate()?;
-    config.check_files()?;
     let name = config.command_service_name();
-    let domain = Domain {
-        config: config.iceoryx_config()?,
-    };
-    let node = NodeBuilder::new()
-        .name(&NodeName::new(node_name).map_err(|e| IpcError::Node {
-            prefix: config.service_prefix.clone(),
-            reason: format!("{e:?}"),
-        })?)
-        .config(&domain.config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Service>()
-        .map_err(|e| IpcError::Node {
-            prefix: config.service_prefix.clone(),
-            reason: format!("{e:?}"),
-        })?;
+    let (node, domain) = side_node(config, node_name)?;
     let service = node
         .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
             service: name.clone(),

@@ -98,6 +98,34 @@ pub(super) struct Domain {
     pub config: Config,
 }
 
+/// A node of its own on `config`'s prefix, for the side services (the e-stop, the
+/// state stream, the goal service): the prefix checked, the files checked, signal
+/// handling left to the process. Keep the node before the domain in the owner (the
+/// domain must drop last).
+pub(super) fn side_node(
+    config: &IpcConfig,
+    node_name: &str,
+) -> Result<(Node<Service>, Domain), IpcError> {
+    config.validate()?;
+    config.check_files()?;
+    let domain = Domain {
+        config: config.iceoryx_config()?,
+    };
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(node_name).map_err(|e| IpcError::Node {
+            prefix: config.service_prefix.clone(),
+            reason: format!("{e:?}"),
+        })?)
+        .config(&domain.config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Service>()
+        .map_err(|e| IpcError::Node {
+            prefix: config.service_prefix.clone(),
+            reason: format!("{e:?}"),
+        })?;
+    Ok((node, domain))
+}
+
 impl Drop for Domain {
     fn drop(&mut self) {
         let mut nodes = 0;

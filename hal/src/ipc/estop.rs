@@ -10,10 +10,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use iceoryx2::node::NodeBuilder;
-use iceoryx2::prelude::{ServiceName, SignalHandlingMode};
+use iceoryx2::prelude::ServiceName;
 
-use super::endpoint::{Domain, Service};
+use super::endpoint::{Domain, Service, side_node};
 use super::{IpcConfig, IpcError};
 
 /// Processes that may hold a notifier of the e-stop at once.
@@ -30,25 +29,8 @@ struct Opened {
 }
 
 fn open(config: &IpcConfig, node_name: &str) -> Result<Opened, IpcError> {
-    config.check_files()?;
     let name = config.estop_service();
-    let domain = Domain {
-        config: config.iceoryx_config()?,
-    };
-    let node = NodeBuilder::new()
-        .name(
-            &iceoryx2::prelude::NodeName::new(node_name).map_err(|e| IpcError::Node {
-                prefix: config.service_prefix.clone(),
-                reason: format!("{e:?}"),
-            })?,
-        )
-        .config(&domain.config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Service>()
-        .map_err(|e| IpcError::Node {
-            prefix: config.service_prefix.clone(),
-            reason: format!("{e:?}"),
-        })?;
+    let (node, domain) = side_node(config, node_name)?;
     let service = node
         .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
             service: name.clone(),

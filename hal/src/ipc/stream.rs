@@ -9,13 +9,12 @@
 use core::fmt::Debug;
 use std::time::{Duration, Instant};
 
-use iceoryx2::node::NodeBuilder;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::{NodeName, PortFactory as _, ServiceName, SignalHandlingMode};
+use iceoryx2::prelude::{PortFactory as _, ServiceName};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
-use super::endpoint::{Domain, Service};
+use super::endpoint::{Domain, Service, side_node};
 use super::{IpcConfig, IpcError};
 use crate::backend::{ErrorKind, HalError};
 use crate::message::StateSample;
@@ -38,24 +37,8 @@ fn open<P>(
     node_name: &str,
     make: impl FnOnce(&PortFactory<Service, StateSample, ()>) -> Result<P, IpcError>,
 ) -> Result<Opened<P>, IpcError> {
-    config.validate()?;
-    config.check_files()?;
     let name = config.state_service();
-    let domain = Domain {
-        config: config.iceoryx_config()?,
-    };
-    let node = NodeBuilder::new()
-        .name(&NodeName::new(node_name).map_err(|e| IpcError::Node {
-            prefix: config.service_prefix.clone(),
-            reason: format!("{e:?}"),
-        })?)
-        .config(&domain.config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Service>()
-        .map_err(|e| IpcError::Node {
-            prefix: config.service_prefix.clone(),
-            reason: format!("{e:?}"),
-        })?;
+    let (node, domain) = side_node(config, node_name)?;
     let service = node
         .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
             service: name.clone(),
