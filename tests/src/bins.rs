@@ -158,8 +158,25 @@ impl Running {
 }
 
 impl Drop for Running {
+    /// A test that failed half-way still leaves nothing behind: SIGINT first (our
+    /// binaries stop cleanly on it and remove their shared memory; a stopped one is
+    /// continued), SIGKILL only if it has not ended within 3 s.
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
+            if let Ok(None) = c.try_wait() {
+                // SAFETY: plain syscalls on our own, not yet reaped, child.
+                unsafe {
+                    libc_kill(c.id() as i32, SIGCONT);
+                    libc_kill(c.id() as i32, SIGINT);
+                }
+                let end = Instant::now() + Duration::from_secs(3);
+                while Instant::now() < end {
+                    if let Ok(Some(_)) = c.try_wait() {
+                        return;
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
             let _ = c.kill();
             let _ = c.wait();
         }
