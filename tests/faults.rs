@@ -466,6 +466,8 @@ fn ctrl_c_begins_a_controlled_stop_that_ends_at_rest_then_disabled() {
             .args(["--set", "runtime.allow_degraded=true"])
             // Deadlines generous for a loaded test machine: this is not their test.
             .args(["--set", "runtime.feedback_deadline_ms=1000"])
+            // and a drive watchdog past this VM's pauses (the default is 50 ms)
+            .args(["--set", "runtime.watchdog_ms=2000"])
             .arg("--record")
             .arg(&record)
             .arg("--summary-json")

@@ -42,6 +42,8 @@ fn the_state_stream_reaches_every_monitor_and_a_frozen_one_holds_nothing_up() {
             .args(["--mode", "realtime", "--duration-s", "3"])
             .args(["--set", "runtime.allow_degraded=true"])
             .args(["--set", "runtime.feedback_deadline_ms=1000"])
+            // and a drive watchdog past this VM's pauses (the default is 50 ms)
+            .args(["--set", "runtime.watchdog_ms=2000"])
             .arg("--summary-json")
             .arg(&summary),
     );
@@ -169,6 +171,8 @@ fn serve(name: &str, preset: &str, extra: &[&str]) -> Serving {
     .args(["--service-prefix", &prefix, "--mode", "realtime"])
     .args(["--set", "runtime.allow_degraded=true"])
     .args(["--set", "runtime.feedback_deadline_ms=1000"])
+    // and a drive watchdog past this VM's pauses (the default is 50 ms)
+    .args(["--set", "runtime.watchdog_ms=2000"])
     .arg("--record")
     .arg(&record);
     for e in extra {
