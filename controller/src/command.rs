@@ -4,8 +4,6 @@
 //! back the plan it replaced (to be freed off the loop) and what became of each goal.
 //! The loop never waits on the command thread.
 
-use hal::MAX_AXES;
-
 use crate::cycle::{Controller, Goal, NotNow};
 use crate::envelope::Trip;
 use crate::law::Reference;
@@ -193,13 +191,5 @@ impl CommandPort {
             });
         }
         let _ = self.reference.push((ctl.cycles(), reference));
-    }
-}
-
-/// A reference at rest at `pos`.
-pub fn at_rest(pos: &[f64; MAX_AXES]) -> Reference {
-    Reference {
-        pos: *pos,
-        ..Reference::default()
     }
 }

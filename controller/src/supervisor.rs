@@ -21,7 +21,7 @@
 use hal::HalError;
 use hal::message::{Faults, WireDeviceError};
 
-use crate::envelope::{Reaction, Trip};
+use crate::envelope::Trip;
 
 /// The supervisor's states.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -356,21 +356,6 @@ impl Supervisor {
     /// Transitions dropped from the log before the recorder took them.
     pub fn dropped(&self) -> usize {
         self.dropped
-    }
-}
-
-/// The reaction a cause leads to, for the fault table.
-pub fn reaction_of(cause: &Cause) -> Option<Reaction> {
-    match cause {
-        Cause::Trip(t) => Some(t.limit.reaction()),
-        Cause::StopRequest | Cause::Halt | Cause::GoalAborted(_) => Some(Reaction::ControlledStop),
-        Cause::DriveFault { .. }
-        | Cause::Exchange(_)
-        | Cause::EmergencyStop
-        | Cause::NotEnabled
-        | Cause::RecordingFailed
-        | Cause::Overrun { .. } => Some(Reaction::SafeOutput),
-        _ => None,
     }
 }
 
