@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use crate::tunable::Tunable;
 use crate::{ConfigError, EMBEDDED, Preset};
 
 /// Which preset, and how to adjust it. Flatten into a binary's clap parser.
@@ -33,6 +34,17 @@ impl PresetArgs {
     /// Loads and validates the selected preset: `extra` overrides (a binary's own flags)
     /// first, then --mode and --service-prefix, then every --set in order.
     pub fn load(&self, extra: &[String]) -> Result<Preset, ConfigError> {
+        crate::load_selected(self.config.as_deref(), &self.preset, &self.overrides(extra))
+    }
+
+    /// The selected preset as a running controller tunes it online ([`Tunable`]), loaded
+    /// as [`load`](Self::load) loads it.
+    pub fn tunable(&self, extra: &[String]) -> Result<Tunable, ConfigError> {
+        let source = crate::select(self.config.as_deref(), &self.preset)?;
+        Tunable::new(source, self.overrides(extra))
+    }
+
+    fn overrides(&self, extra: &[String]) -> Vec<String> {
         let mut overrides = extra.to_vec();
         for (key, value) in [
             ("runtime.mode", &self.mode),
@@ -43,6 +55,6 @@ impl PresetArgs {
             }
         }
         overrides.extend(self.set.iter().cloned());
-        crate::load_selected(self.config.as_deref(), &self.preset, &overrides)
+        overrides
     }
 }

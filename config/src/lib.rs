@@ -13,6 +13,7 @@
 pub mod cli;
 pub mod raw;
 pub mod runtime;
+pub mod tunable;
 mod validate;
 
 use std::path::Path;
@@ -560,17 +561,21 @@ pub fn load_selected(
     embedded: &str,
     overrides: &[String],
 ) -> Result<Preset, ConfigError> {
-    let source = match file {
-        Some(path) => Source::file(path)?,
+    load(&select(file, embedded)?, overrides)
+}
+
+/// The source a command line selects: a preset file, or else an embedded preset by name.
+pub fn select(file: Option<&Path>, embedded: &str) -> Result<Source, ConfigError> {
+    match file {
+        Some(path) => Source::file(path),
         None => Source::embedded(embedded).ok_or_else(|| ConfigError::Override {
             arg: embedded.to_owned(),
             message: format!(
                 "no such embedded preset (there are: {})",
                 EMBEDDED.map(|(n, _)| n).join(", ")
             ),
-        })?,
-    };
-    load(&source, overrides)
+        }),
+    }
 }
 
 /// A `key="value"` override with the value quoted as a TOML string.

@@ -4,15 +4,18 @@
 //! back the plan it replaced (to be freed off the loop) and what became of each goal.
 //! The loop never waits on the command thread.
 
-use crate::cycle::{Controller, Goal, NotNow};
+use crate::cycle::{Controller, CycleRecord, Goal, NotNow};
 use crate::envelope::Trip;
 use crate::law::Reference;
 use crate::plan::Plan;
+use crate::recorder::Note;
 use crate::supervisor::State;
 
 use hal::DriveBackend;
 
 /// A command for the loop, with the command thread's id for it.
+// Fixed-size in the queue: boxing the parameters would free on the loop.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Command {
     /// Follow this plan (preempting a running goal), built from the reference of
@@ -24,6 +27,12 @@ pub enum Command {
     },
     /// A controlled stop of the motion, then hold.
     Halt { id: u64 },
+    /// Parameters set online, from the next cycle on; `note` goes to the recording.
+    Retune {
+        id: u64,
+        params: config::ControllerParams,
+        note: Note,
+    },
 }
 
 /// What became of a command, from the loop.
@@ -57,8 +66,29 @@ pub enum Event {
         id: u64,
         cycle: u64,
     },
+    /// Parameters in effect from this period on.
+    Applied {
+        id: u64,
+        cycle: u64,
+    },
     /// A plan the loop no longer uses: freed by the command thread.
     Done(Box<Plan>),
+}
+
+/// What the loop tells the command thread after every cycle: where the reference is
+/// (the next plan starts there) and what `status` reports.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopStatus {
+    /// The next period's index.
+    pub cycle: u64,
+    pub reference: Reference,
+    pub state: State,
+    /// The latched fault, or the cause of the stop under way.
+    pub latched: Option<crate::supervisor::Cause>,
+    pub overruns: u64,
+    pub wake_latency_ns: i64,
+    pub compute_ns: u64,
+    pub exchange_ns: u64,
 }
 
 /// A plan built from a reference more than this many periods old is refused: the loop
@@ -70,7 +100,9 @@ pub const STALE: u64 = 50;
 pub struct CommandPort {
     inbox: rtrb::Consumer<Command>,
     outbox: rtrb::Producer<Event>,
-    reference: rtrb::Producer<(u64, Reference)>,
+    reference: rtrb::Producer<LoopStatus>,
+    /// A parameter change taken this cycle, for the recording.
+    note: Option<Note>,
     /// The goal running, and the halt under way.
     goal: Option<u64>,
     halt: Option<u64>,
@@ -84,8 +116,8 @@ pub struct CommandPort {
 pub struct CommandThreadEnd {
     pub inbox: rtrb::Producer<Command>,
     pub outbox: rtrb::Consumer<Event>,
-    /// The reference of the latest cycle (for the start of the next plan).
-    pub reference: rtrb::Consumer<(u64, Reference)>,
+    /// The loop after its latest cycle (the reference starts the next plan).
+    pub reference: rtrb::Consumer<LoopStatus>,
 }
 
 /// A connected pair of ends.
@@ -98,6 +130,7 @@ pub fn channel() -> (CommandPort, CommandThreadEnd) {
             inbox: inbox_rx,
             outbox: outbox_tx,
             reference: ref_tx,
+            note: None,
             goal: None,
             halt: None,
             lost_events: 0,
@@ -161,12 +194,27 @@ impl CommandPort {
                 }
                 Err(why) => self.send(Event::Refused { id, why }),
             },
+            Command::Retune { id, params, note } => {
+                ctl.retune(&params);
+                self.note = Some(Note { cycle, ..note });
+                self.send(Event::Applied { id, cycle });
+            }
         }
+    }
+
+    /// The parameter change taken before this cycle, once: for the recording.
+    pub fn take_note(&mut self) -> Option<Note> {
+        self.note.take()
     }
 
     /// After a cycle: the goal's end, a halt at rest, and the reference for the next
     /// plan's start.
-    pub fn after<B: DriveBackend>(&mut self, ctl: &Controller<B>) {
+    pub fn after<B: DriveBackend>(
+        &mut self,
+        ctl: &Controller<B>,
+        record: &CycleRecord,
+        overruns: u64,
+    ) {
         let reference = ctl.last_reference();
         if let Some(id) = self.goal {
             match ctl.goal() {
@@ -190,6 +238,15 @@ impl CommandPort {
                 cycle: ctl.cycles().saturating_sub(1),
             });
         }
-        let _ = self.reference.push((ctl.cycles(), reference));
+        let _ = self.reference.push(LoopStatus {
+            cycle: ctl.cycles(),
+            reference,
+            state: ctl.supervisor().state(),
+            latched: ctl.supervisor().latched().copied(),
+            overruns,
+            wake_latency_ns: record.timing.wake_latency_ns,
+            compute_ns: record.timing.compute_ns,
+            exchange_ns: record.timing.exchange_ns,
+        });
     }
 }

@@ -391,6 +391,16 @@ impl<B: DriveBackend> Controller<B> {
         }
     }
 
+    /// Parameters set online (the law, its gains, the envelope, the goal time) from
+    /// this cycle on: the law keeps its state ([`TdcLaw::retune`]); a waypoint
+    /// trajectory running is checked against the new envelope from now on.
+    /// Allocation-free.
+    pub fn retune(&mut self, params: &config::ControllerParams) {
+        self.law.retune(params);
+        self.envelope = Envelope::new(params.envelope, self.axes, self.period_s);
+        self.goal_time_s = params.goal_time_s;
+    }
+
     /// The record of the last cycle that failed after its command was sent (its
     /// feedback missing, malformed or faulted): a recording keeps it, so that the
     /// command that went out is never lost.

@@ -105,6 +105,17 @@ impl TdcLaw {
         self.kind
     }
 
+    /// New gains, law and low-pass from the next step on, the delay line, the integral
+    /// and the last command kept: TDC's command is incremental (τ(k) = τ(k−1) + M̄·(v −
+    /// θ̈(k−1)) through the low-pass), so new gains change the next command by no more
+    /// than the error terms they scale. Allocation-free.
+    pub fn retune(&mut self, params: &ControllerParams) {
+        let fresh = Self::new(params, self.axes, self.limit);
+        self.kind = fresh.kind;
+        self.lowpass = fresh.lowpass;
+        self.gains = fresh.gains;
+    }
+
     /// Starts the delay line from rest at the first measured position and with the
     /// given previous command (zero unless the drive was already holding a load).
     pub fn reset(&mut self, command: &[f64; MAX_AXES]) {

@@ -115,7 +115,7 @@ impl AppError {
     }
 }
 
-fn load(cli: &Cli) -> Result<Preset, ConfigError> {
+fn load(cli: &Cli) -> Result<config::tunable::Tunable, ConfigError> {
     let mut overrides = Vec::new();
     for (key, value) in [
         ("controller.law", &cli.law),
@@ -128,7 +128,7 @@ fn load(cli: &Cli) -> Result<Preset, ConfigError> {
     if let Some(d) = cli.duration_s {
         overrides.push(format!("controller.duration_s={d:?}"));
     }
-    cli.preset.load(&overrides)
+    cli.preset.tunable(&overrides)
 }
 
 struct LoopResult {
@@ -142,7 +142,8 @@ struct LoopResult {
 }
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
-    let preset = load(cli)?;
+    let tunable = load(cli)?;
+    let preset = *tunable.preset();
     if cli.estop {
         return raise_estop(&preset);
     }
@@ -337,21 +338,14 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 ctl.serve();
                 cycles = u64::MAX;
                 let (port, end) = controller::command::channel();
-                let mut envelope = [config::AxisEnvelope::OPEN; hal::MAX_AXES];
-                envelope[..preset.axes()]
-                    .copy_from_slice(&preset.controller.envelope[..preset.axes()]);
-                let limits = controller::service::Limits {
-                    envelope,
-                    axes: preset.axes(),
-                    period_s: preset.controller.period_s,
-                    names: (0..preset.axes())
-                        .map(|i| preset.drive.axis[i].name().to_owned())
-                        .collect(),
-                };
                 let thread = controller::service::CommandThread::start(
                     &hal::ipc::IpcConfig::new(preset.runtime.service_prefix()),
                     end,
-                    limits,
+                    tunable.clone(),
+                    controller::service::Serving {
+                        drive: ctl.drive().to_string(),
+                        started: std::time::Instant::now(),
+                    },
                 )
                 .map_err(|e| AppError::Startup(e.to_string()))?;
                 tracing::info!(

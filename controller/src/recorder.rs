@@ -40,6 +40,32 @@ use crate::supervisor::Transition;
 pub enum Entry {
     Cycle(CycleRecord),
     Transition(Transition),
+    Note(Note),
+}
+
+/// Bytes of a [`Note`]'s text.
+pub const NOTE_BYTES: usize = 240;
+
+/// A parameter set online, where it took effect: `key=value (was old)`.
+#[derive(Debug, Clone, Copy)]
+pub struct Note {
+    pub cycle: u64,
+    pub t_s: f64,
+    pub text: [u8; NOTE_BYTES],
+}
+
+impl Note {
+    pub fn new(text: &str) -> Self {
+        Self {
+            cycle: 0,
+            t_s: 0.0,
+            text: hal::message::fixed_bytes(text),
+        }
+    }
+
+    pub fn text(&self) -> &str {
+        hal::message::fixed_str(&self.text)
+    }
 }
 
 /// What to do with a record when the queue is full.
@@ -78,6 +104,13 @@ impl RecordSink {
     /// (a dropped one is counted apart from the cycles).
     pub fn push_transition(&mut self, transition: &Transition) {
         if self.push_entry(Entry::Transition(*transition)) == Some(false) {
+            self.lost_transitions += 1;
+        }
+    }
+
+    /// Hands a parameter change to the writer, as [`push_transition`](Self::push_transition).
+    pub fn push_note(&mut self, note: &Note) {
+        if self.push_entry(Entry::Note(*note)) == Some(false) {
             self.lost_transitions += 1;
         }
     }
@@ -267,6 +300,7 @@ impl Format {
 trait RowWriter {
     fn row(&mut self, r: &CycleRecord) -> std::io::Result<()>;
     fn transition(&mut self, t: &Transition) -> std::io::Result<()>;
+    fn note(&mut self, n: &Note) -> std::io::Result<()>;
     /// Hands what is buffered to the kernel.
     fn flush(&mut self) -> std::io::Result<()>;
     fn finish(self: Box<Self>) -> std::io::Result<()>;
@@ -335,6 +369,17 @@ impl RowWriter for Csv {
         )
     }
 
+    /// `# set cycle=… t_s=… key=value (was old)`
+    fn note(&mut self, n: &Note) -> std::io::Result<()> {
+        writeln!(
+            self.out,
+            "# set cycle={} t_s={} {}",
+            n.cycle,
+            n.t_s,
+            n.text()
+        )
+    }
+
     fn flush(&mut self) -> std::io::Result<()> {
         self.out.flush()
     }
@@ -352,6 +397,9 @@ struct Mcap {
     events: u16,
     /// Sequence numbers of the events channel.
     event_seq: u32,
+    /// Parameters set online.
+    params: u16,
+    param_seq: u32,
     /// Time of the last cycle written, ns (an event after it is logged then).
     last_ns: u64,
     axis_names: Vec<String>,
@@ -366,6 +414,7 @@ fn mcap_err(e: mcap::McapError) -> std::io::Error {
 impl Mcap {
     const TOPIC: &'static str = "/tdc/cycle";
     const EVENTS: &'static str = "/tdc/supervisor";
+    const PARAMS: &'static str = "/tdc/parameters";
 
     fn new(out: BufWriter<File>, layout: &Layout) -> std::io::Result<Self> {
         let mut writer = mcap::WriteOptions::new()
@@ -424,10 +473,36 @@ impl Mcap {
                 &std::collections::BTreeMap::new(),
             )
             .map_err(mcap_err)?;
+        let param_schema = serde_json::json!({
+            "type": "object",
+            "title": "tdc.Parameter",
+            "properties": {
+                "cycle": {"type": "integer", "description": "the first period it held"},
+                "t_s": {"type": "number"},
+                "set": {"type": "string", "description": "key=value (was old), as --set"}
+            }
+        });
+        let param_schema_id = writer
+            .add_schema(
+                "tdc.Parameter",
+                "jsonschema",
+                param_schema.to_string().as_bytes(),
+            )
+            .map_err(mcap_err)?;
+        let params = writer
+            .add_channel(
+                param_schema_id,
+                Self::PARAMS,
+                "json",
+                &std::collections::BTreeMap::new(),
+            )
+            .map_err(mcap_err)?;
         Ok(Self {
             writer,
             channel,
             events,
+            params,
+            param_seq: 0,
             event_seq: 0,
             last_ns: 0,
             axis_names: layout.axis_names.clone(),
@@ -502,6 +577,23 @@ impl RowWriter for Mcap {
             .map_err(mcap_err)
     }
 
+    fn note(&mut self, n: &Note) -> std::io::Result<()> {
+        let msg = serde_json::json!({"cycle": n.cycle, "t_s": n.t_s, "set": n.text()});
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, &msg).map_err(std::io::Error::other)?;
+        let time_ns = ((n.t_s * 1e9).round() as u64).max(self.last_ns);
+        self.param_seq += 1;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.params,
+            sequence: self.param_seq,
+            log_time: time_ns,
+            publish_time: time_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, &self.buf)
+            .map_err(mcap_err)
+    }
+
     fn flush(&mut self) -> std::io::Result<()> {
         // Closes the open chunk and writes it: a reader can stream up to here.
         self.writer.flush().map_err(mcap_err)
@@ -533,6 +625,7 @@ fn write_rows(
     loop {
         match consumer.pop() {
             Ok(Entry::Transition(t)) => writer.transition(&t)?,
+            Ok(Entry::Note(n)) => writer.note(&n)?,
             Ok(Entry::Cycle(r)) => {
                 writer.row(&r)?;
                 rows += 1;

@@ -193,6 +193,9 @@ fn run_cycles<B: DriveBackend>(
                 done += 1;
                 if let Some(c) = commands.as_deref_mut() {
                     c.before(ctl);
+                    if let (Some(note), Some(s)) = (c.take_note(), sink.as_deref_mut()) {
+                        s.push_note(&note);
+                    }
                 }
                 match ctl.cycle(&NoClock) {
                     Ok(rec) => {
@@ -209,7 +212,7 @@ fn run_cycles<B: DriveBackend>(
                             o.cycle(&rec, timing.overruns);
                         }
                         if let Some(c) = commands.as_deref_mut() {
-                            c.after(ctl);
+                            c.after(ctl, &rec, timing.overruns);
                         }
                     }
                     Err(e) => {
@@ -250,6 +253,9 @@ fn run_cycles<B: DriveBackend>(
                 done += 1;
                 if let Some(c) = commands.as_deref_mut() {
                     c.before(ctl);
+                    if let (Some(note), Some(s)) = (c.take_note(), sink.as_deref_mut()) {
+                        s.push_note(&note);
+                    }
                 }
                 let mut rec = match ctl.cycle(&clock) {
                     Ok(rec) => rec,
@@ -283,7 +289,7 @@ fn run_cycles<B: DriveBackend>(
                     o.cycle(&rec, timing.overruns);
                 }
                 if let Some(c) = commands.as_deref_mut() {
-                    c.after(ctl);
+                    c.after(ctl, &rec, timing.overruns);
                 }
                 if stop.load(Ordering::Relaxed) && ctl.supervisor().state() == State::Disabled {
                     return Ending::Interrupted;

@@ -1,22 +1,24 @@
-//! The serving controller's command thread: takes goals from the command service
-//! (`hal::ipc::command`), builds and checks each plan off the loop, hands it to the
-//! loop through the [`crate::command`] queues, and answers each client with what
-//! became of its goal. Never on the loop's thread; the loop never waits on it.
+//! The serving controller's command thread: takes goals from the command service and
+//! parameter requests from the parameter service (`hal::ipc::command`), builds and
+//! checks each plan and each parameter set off the loop, hands them to the loop through
+//! the [`crate::command`] queues, and answers each client with what became of its
+//! request. Never on the loop's thread; the loop never waits on it.
 
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use config::AxisEnvelope;
-use hal::ipc::command::{ActiveGoal, CommandServer, respond};
+use config::tunable::Tunable;
+use hal::ipc::command::{ActiveGoal, CommandServer, ParamServer, respond};
 use hal::ipc::{IpcConfig, IpcError};
-use hal::{GoalRequest, GoalResponse, MAX_AXES};
+use hal::{GoalRequest, GoalResponse, MAX_AXES, ParamRequest, ParamResponse};
 
-use crate::command::{Command, CommandThreadEnd, Event};
-use crate::law::Reference;
+use crate::command::{Command, CommandThreadEnd, Event, LoopStatus};
 use crate::plan::{Plan, Waypoint};
+use crate::recorder::Note;
 
 /// What the thread needs to check a plan.
 #[derive(Debug, Clone)]
@@ -25,6 +27,30 @@ pub struct Limits {
     pub axes: usize,
     pub period_s: f64,
     pub names: Vec<String>,
+}
+
+impl Limits {
+    pub fn of(preset: &config::Preset) -> Self {
+        let axes = preset.axes();
+        let mut envelope = [AxisEnvelope::OPEN; MAX_AXES];
+        envelope[..axes].copy_from_slice(&preset.controller.envelope[..axes]);
+        Self {
+            envelope,
+            axes,
+            period_s: preset.controller.period_s,
+            names: (0..axes)
+                .map(|i| preset.drive.axis[i].name().to_owned())
+                .collect(),
+        }
+    }
+}
+
+/// What `status` reports beside the loop's own state.
+#[derive(Debug, Clone)]
+pub struct Serving {
+    /// The drive's identity from the handshake.
+    pub drive: String,
+    pub started: Instant,
 }
 
 /// The running command thread; stopped when dropped.
@@ -59,6 +85,9 @@ pub fn waypoints(request: &GoalRequest, axes: usize) -> Result<Vec<Waypoint>, St
             request.waypoints.len()
         ));
     }
+    if request.more > 1 {
+        return Err(format!("more = {}: must be 0 or 1", request.more));
+    }
     Ok(request.waypoints[..n]
         .iter()
         .map(|w| {
@@ -74,13 +103,353 @@ pub fn waypoints(request: &GoalRequest, axes: usize) -> Result<Vec<Waypoint>, St
         .collect())
 }
 
+/// A trajectory arriving in parts: what has come, and when the last part came.
+struct Parts {
+    waypoints: Vec<Waypoint>,
+    last: Instant,
+}
+
+/// A part-trajectory whose next part has not come for this long is dropped.
+const PARTS_TIMEOUT: Duration = Duration::from_secs(10);
+
+fn law_name(law: config::LawKind) -> &'static str {
+    match law {
+        config::LawKind::Tdc => "tdc",
+        config::LawKind::Tdcsa => "tdcsa",
+        config::LawKind::Tdcge => "tdcge",
+    }
+}
+
+/// The `status` answer: a JSON object.
+fn status_json(
+    tunable: &Tunable,
+    serving: &Serving,
+    latest: Option<&LoopStatus>,
+    goals: &HashMap<u64, (ActiveGoal, u64)>,
+) -> String {
+    let p = tunable.preset();
+    let mut v = serde_json::json!({
+        "preset": p.name(),
+        "source": tunable.label(),
+        "digest": tunable.digest(),
+        "sets": tunable.sets(),
+        "law": law_name(p.controller.law),
+        "drive": serving.drive,
+        "uptime_s": serving.started.elapsed().as_secs_f64(),
+        "goals_open": goals.len(),
+    });
+    match latest {
+        Some(l) => {
+            v["state"] = l.state.name().into();
+            v["cycle"] = l.cycle.into();
+            v["t_s"] = (l.cycle as f64 * p.controller.period_s).into();
+            v["overruns"] = l.overruns.into();
+            v["timing_ns"] = serde_json::json!({
+                "wake_latency": l.wake_latency_ns, "compute": l.compute_ns,
+                "exchange": l.exchange_ns
+            });
+            v["latched"] = match &l.latched {
+                Some(c) => c.to_string().into(),
+                None => serde_json::Value::Null,
+            };
+        }
+        None => v["state"] = "starting".into(),
+    }
+    v.to_string()
+}
+
+/// The thread's state between polls.
+struct Worker {
+    server: CommandServer,
+    params: ParamServer,
+    end: CommandThreadEnd,
+    tunable: Tunable,
+    serving: Serving,
+    next_id: u64,
+    /// id → (the request being answered, the client's goal id)
+    open: HashMap<u64, (ActiveGoal, u64)>,
+    /// (client, goal) → the parts of a trajectory so far.
+    parts: HashMap<(String, u64), Parts>,
+    /// id → (the set request awaiting the loop, its `key=value`, the tunable it makes)
+    sets: HashMap<
+        u64,
+        (
+            hal::ipc::command::Active<ParamRequest>,
+            String,
+            Box<Tunable>,
+        ),
+    >,
+    latest: Option<LoopStatus>,
+}
+
+impl Worker {
+    fn drain_status(&mut self) {
+        while let Ok(r) = self.end.reference.pop() {
+            self.latest = Some(r);
+        }
+    }
+
+    fn goals(&mut self, quitting: bool) {
+        while let Ok(Some(request)) = self.server.receive() {
+            // The newest reference, for this request's plan.
+            self.drain_status();
+            self.next_id += 1;
+            let id = self.next_id;
+            let goal = request.payload().goal;
+            let refuse = |why: &str| {
+                let _ = respond(
+                    &request,
+                    &GoalResponse::new(goal, GoalResponse::REFUSED, 0, why),
+                );
+            };
+            if quitting {
+                refuse("the controller is stopping");
+                continue;
+            }
+            let limits = Limits::of(self.tunable.preset());
+            match request.payload().kind {
+                GoalRequest::FOLLOW => {
+                    let mut part = match waypoints(request.payload(), limits.axes) {
+                        Ok(w) => w,
+                        Err(why) => {
+                            refuse(&why);
+                            continue;
+                        }
+                    };
+                    let key = (format!("{:?}", request.origin()), goal);
+                    let so_far = self.parts.remove(&key).map(|p| p.waypoints);
+                    let mut all = so_far.unwrap_or_default();
+                    all.append(&mut part);
+                    if all.len() > GoalRequest::MAX_WAYPOINTS {
+                        refuse(&format!(
+                            "{} waypoints so far: a trajectory has at most {}",
+                            all.len(),
+                            GoalRequest::MAX_WAYPOINTS
+                        ));
+                        continue;
+                    }
+                    if request.payload().more == 1 {
+                        if self.parts.len() >= 4 * hal::ipc::command::MAX_CLIENTS {
+                            refuse("too many trajectories arriving in parts at once");
+                            continue;
+                        }
+                        let n = all.len();
+                        self.parts.insert(
+                            key,
+                            Parts {
+                                waypoints: all,
+                                last: Instant::now(),
+                            },
+                        );
+                        let _ = respond(
+                            &request,
+                            &GoalResponse::new(
+                                goal,
+                                GoalResponse::PART,
+                                0,
+                                &format!("{n} waypoints so far"),
+                            ),
+                        );
+                        continue;
+                    }
+                    let Some(status) = self.latest else {
+                        refuse("the controller has not started its loop yet");
+                        continue;
+                    };
+                    let names: Vec<&str> = limits.names.iter().map(String::as_str).collect();
+                    let plan = Plan::new(&status.reference, &all, limits.axes)
+                        .map_err(|e| e.0)
+                        .and_then(|p| {
+                            p.check(&limits.envelope, limits.period_s, &names)
+                                .map_err(|e| e.0)
+                                .map(|()| p)
+                        });
+                    match plan {
+                        Err(why) => refuse(&why),
+                        Ok(plan) => {
+                            let command = Command::Follow {
+                                id,
+                                plan: Box::new(plan),
+                                built_at: status.cycle,
+                            };
+                            if self.end.inbox.push(command).is_err() {
+                                refuse("the controller is busy: try again");
+                                continue;
+                            }
+                            self.open.insert(id, (request, goal));
+                        }
+                    }
+                }
+                GoalRequest::STOP => {
+                    if self.end.inbox.push(Command::Halt { id }).is_err() {
+                        refuse("the controller is busy: try again");
+                        continue;
+                    }
+                    self.open.insert(id, (request, goal));
+                }
+                k => refuse(&format!("kind = {k}: must be 1 (follow) or 2 (stop)")),
+            }
+        }
+        // A part-trajectory whose client went quiet is dropped.
+        self.parts.retain(|_, p| p.last.elapsed() < PARTS_TIMEOUT);
+    }
+
+    fn param_requests(&mut self, quitting: bool) {
+        while let Ok(Some(request)) = self.params.receive() {
+            self.drain_status();
+            let q = *request.payload();
+            let cycle = self.latest.map_or(0, |l| l.cycle);
+            let answer = |result: u32, cycle: u64, text: &str| {
+                let _ = respond(&request, &ParamResponse::new(q.id, result, cycle, text));
+            };
+            match q.op {
+                ParamRequest::GET => match self.tunable.get(q.arg()) {
+                    Ok(v) => answer(ParamResponse::OK, cycle, &v),
+                    Err(e) => answer(ParamResponse::REFUSED, cycle, &e.to_string()),
+                },
+                ParamRequest::STATUS => answer(
+                    ParamResponse::OK,
+                    cycle,
+                    &status_json(
+                        &self.tunable,
+                        &self.serving,
+                        self.latest.as_ref(),
+                        &self.open,
+                    ),
+                ),
+                ParamRequest::SET if quitting => {
+                    answer(ParamResponse::REFUSED, cycle, "the controller is stopping");
+                }
+                ParamRequest::SET => {
+                    let arg = q.arg().trim().to_owned();
+                    let was = arg
+                        .split_once('=')
+                        .and_then(|(k, _)| self.tunable.get(k).ok())
+                        .unwrap_or_else(|| "unset".into());
+                    let mut next = Box::new(self.tunable.clone());
+                    let params = match next.set(&arg) {
+                        Ok(p) => p.controller,
+                        Err(e) => {
+                            answer(ParamResponse::REFUSED, cycle, &e.to_string());
+                            continue;
+                        }
+                    };
+                    self.next_id += 1;
+                    let id = self.next_id;
+                    let note = Note::new(&format!("{arg} (was {was})"));
+                    if self
+                        .end
+                        .inbox
+                        .push(Command::Retune { id, params, note })
+                        .is_err()
+                    {
+                        answer(
+                            ParamResponse::REFUSED,
+                            cycle,
+                            "the controller is busy: try again",
+                        );
+                        continue;
+                    }
+                    // Taken now: the next set builds on it (the loop applies them in order).
+                    self.tunable = (*next).clone();
+                    self.sets.insert(id, (request, arg, next));
+                }
+                ParamRequest::RESET | ParamRequest::ENABLE => {
+                    let state = self.latest.map_or("starting", |l| l.state.name());
+                    answer(
+                        ParamResponse::REFUSED,
+                        cycle,
+                        &format!(
+                            "the supervisor is {state}: reset and enable act on a faulted or \
+                             disabled controller between sessions"
+                        ),
+                    );
+                }
+                op => answer(
+                    ParamResponse::REFUSED,
+                    cycle,
+                    &format!(
+                        "op = {op}: must be 1 (get), 2 (set), 3 (status), 4 (reset) or 5 (enable)"
+                    ),
+                ),
+            }
+        }
+    }
+
+    fn events(&mut self) {
+        while let Ok(event) = self.end.outbox.pop() {
+            let (id, result, cycle, reason) = match event {
+                Event::Done(plan) => {
+                    drop(plan);
+                    continue;
+                }
+                Event::Applied { id, cycle } => {
+                    if let Some((request, arg, _)) = self.sets.remove(&id) {
+                        let q = request.payload();
+                        let _ = respond(
+                            &request,
+                            &ParamResponse::new(q.id, ParamResponse::OK, cycle, &arg),
+                        );
+                    }
+                    continue;
+                }
+                Event::Accepted { id, cycle } => (id, GoalResponse::ACCEPTED, cycle, String::new()),
+                Event::Refused { id, why } => (id, GoalResponse::REFUSED, 0, why.to_string()),
+                Event::Succeeded { id, cycle } => {
+                    (id, GoalResponse::SUCCEEDED, cycle, String::new())
+                }
+                Event::Aborted { id, trip } => {
+                    (id, GoalResponse::ABORTED, trip.cycle, trip.to_string())
+                }
+                Event::Preempted { id, cycle } => {
+                    (id, GoalResponse::PREEMPTED, cycle, String::new())
+                }
+                Event::Stopped { id, cycle } => (id, GoalResponse::STOPPED, cycle, String::new()),
+            };
+            let response = GoalResponse::new(0, result, cycle, &reason);
+            if let Some((request, goal)) = self.open.get(&id) {
+                let _ = respond(
+                    request,
+                    &GoalResponse {
+                        goal: *goal,
+                        ..response
+                    },
+                );
+            }
+            if response.is_final() {
+                self.open.remove(&id);
+            }
+        }
+    }
+
+    /// The loop has ended (a fault, Ctrl-C, the e-stop): every request still open
+    /// learns it, none is left waiting.
+    fn quit(&mut self) {
+        const WHY: &str = "the controller stopped serving (see its log and summary)";
+        for (_, (request, goal)) in self.open.drain() {
+            let _ = respond(
+                &request,
+                &GoalResponse::new(goal, GoalResponse::ABORTED, 0, WHY),
+            );
+        }
+        for (_, (request, _, _)) in self.sets.drain() {
+            let q = request.payload();
+            let _ = respond(
+                &request,
+                &ParamResponse::new(q.id, ParamResponse::REFUSED, 0, WHY),
+            );
+        }
+    }
+}
+
 impl CommandThread {
-    /// Opens the command service (refused if another controller serves it) and starts
-    /// the thread.
+    /// Opens the command and parameter services (refused if another controller serves
+    /// them) and starts the thread. `tunable`: the preset the loop runs.
     pub fn start(
         config: &IpcConfig,
-        mut end: CommandThreadEnd,
-        limits: Limits,
+        end: CommandThreadEnd,
+        tunable: Tunable,
+        serving: Serving,
     ) -> Result<Self, IpcError> {
         let quit = Arc::new(AtomicBool::new(false));
         let quit_flag = Arc::clone(&quit);
@@ -90,7 +459,9 @@ impl CommandThread {
             .name("commands".into())
             .spawn(move || {
                 // iceoryx2's ports stay on the thread that made them.
-                let server = match CommandServer::open(&thread_config) {
+                let opened = CommandServer::open(&thread_config)
+                    .and_then(|s| ParamServer::open(&thread_config).map(|p| (s, p)));
+                let (server, params) = match opened {
                     Ok(s) => {
                         let _ = opened_tx.send(Ok(()));
                         s
@@ -100,129 +471,27 @@ impl CommandThread {
                         return;
                     }
                 };
-                let mut next_id = 0u64;
-                // id → (the request being answered, the client's goal id)
-                let mut open: HashMap<u64, (ActiveGoal, u64)> = HashMap::new();
-                let mut latest: Option<(u64, Reference)> = None;
-                let names: Vec<&str> = limits.names.iter().map(String::as_str).collect();
+                let mut w = Worker {
+                    server,
+                    params,
+                    end,
+                    tunable,
+                    serving,
+                    next_id: 0,
+                    open: HashMap::new(),
+                    parts: HashMap::new(),
+                    sets: HashMap::new(),
+                    latest: None,
+                };
                 loop {
                     let quitting = quit_flag.load(Ordering::Relaxed);
-                    // Kept drained: the loop's newest reference must find room.
-                    while let Ok(r) = end.reference.pop() {
-                        latest = Some(r);
-                    }
-                    while let Ok(Some(request)) = server.receive() {
-                        // The newest reference, for this request's plan.
-                        while let Ok(r) = end.reference.pop() {
-                            latest = Some(r);
-                        }
-                        next_id += 1;
-                        let id = next_id;
-                        let goal = request.payload().goal;
-                        let refuse = |why: &str| {
-                            let _ = respond(
-                                &request,
-                                &GoalResponse::new(goal, GoalResponse::REFUSED, 0, why),
-                            );
-                        };
-                        if quitting {
-                            refuse("the controller is stopping");
-                            continue;
-                        }
-                        match request.payload().kind {
-                            GoalRequest::FOLLOW => {
-                                let Some((built_at, start)) = latest else {
-                                    refuse("the controller has not started its loop yet");
-                                    continue;
-                                };
-                                let plan = waypoints(request.payload(), limits.axes)
-                                    .and_then(|w| {
-                                        Plan::new(&start, &w, limits.axes).map_err(|e| e.0)
-                                    })
-                                    .and_then(|p| {
-                                        p.check(&limits.envelope, limits.period_s, &names)
-                                            .map_err(|e| e.0)
-                                            .map(|()| p)
-                                    });
-                                match plan {
-                                    Err(why) => refuse(&why),
-                                    Ok(plan) => {
-                                        let command = Command::Follow {
-                                            id,
-                                            plan: Box::new(plan),
-                                            built_at,
-                                        };
-                                        if end.inbox.push(command).is_err() {
-                                            refuse("the controller is busy: try again");
-                                            continue;
-                                        }
-                                        open.insert(id, (request, goal));
-                                    }
-                                }
-                            }
-                            GoalRequest::STOP => {
-                                if end.inbox.push(Command::Halt { id }).is_err() {
-                                    refuse("the controller is busy: try again");
-                                    continue;
-                                }
-                                open.insert(id, (request, goal));
-                            }
-                            k => refuse(&format!("kind = {k}: must be 1 (follow) or 2 (stop)")),
-                        }
-                    }
-                    while let Ok(event) = end.outbox.pop() {
-                        let (id, result, cycle, reason) = match event {
-                            Event::Done(plan) => {
-                                drop(plan);
-                                continue;
-                            }
-                            Event::Accepted { id, cycle } => {
-                                (id, GoalResponse::ACCEPTED, cycle, String::new())
-                            }
-                            Event::Refused { id, why } => {
-                                (id, GoalResponse::REFUSED, 0, why.to_string())
-                            }
-                            Event::Succeeded { id, cycle } => {
-                                (id, GoalResponse::SUCCEEDED, cycle, String::new())
-                            }
-                            Event::Aborted { id, trip } => {
-                                (id, GoalResponse::ABORTED, trip.cycle, trip.to_string())
-                            }
-                            Event::Preempted { id, cycle } => {
-                                (id, GoalResponse::PREEMPTED, cycle, String::new())
-                            }
-                            Event::Stopped { id, cycle } => {
-                                (id, GoalResponse::STOPPED, cycle, String::new())
-                            }
-                        };
-                        let response = GoalResponse::new(0, result, cycle, &reason);
-                        if let Some((request, goal)) = open.get(&id) {
-                            let _ = respond(
-                                request,
-                                &GoalResponse {
-                                    goal: *goal,
-                                    ..response
-                                },
-                            );
-                        }
-                        if response.is_final() {
-                            open.remove(&id);
-                        }
-                    }
+                    // Kept drained: the loop's newest status must find room.
+                    w.drain_status();
+                    w.goals(quitting);
+                    w.param_requests(quitting);
+                    w.events();
                     if quitting {
-                        // The loop has ended (a fault, Ctrl-C, the e-stop): every goal
-                        // still open learns it, none is left waiting.
-                        for (_, (request, goal)) in open.drain() {
-                            let _ = respond(
-                                &request,
-                                &GoalResponse::new(
-                                    goal,
-                                    GoalResponse::ABORTED,
-                                    0,
-                                    "the controller stopped serving (see its log and summary)",
-                                ),
-                            );
-                        }
+                        w.quit();
                         return;
                     }
                     std::thread::sleep(Duration::from_millis(2));

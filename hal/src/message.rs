@@ -301,15 +301,36 @@ pub struct GoalRequest {
     pub count: u32,
     /// The client's id of the goal, echoed in every response.
     pub goal: u64,
-    /// The joints the waypoints give (FOLLOW): must be the controller's.
+    /// The joints the waypoints give (FOLLOW, STREAM): must be the controller's.
     pub axes: u32,
-    pub reserved: u32,
+    /// FOLLOW: 1 if another part of this trajectory follows, under the same goal id,
+    /// from the same client (a long trajectory in several messages; each part but the
+    /// last is answered [`GoalResponse::PART`]); 0 for the last or only part.
+    pub more: u32,
     pub waypoints: [WireWaypoint; GOAL_WAYPOINTS],
 }
 
 impl GoalRequest {
     pub const FOLLOW: u32 = 1;
     pub const STOP: u32 = 2;
+    /// Streamed setpoints on `P/controller/setpoint` ([`Setpoint`]), at the control
+    /// rate, under this goal id: accepted, then held until preempted or stopped; a gap
+    /// longer than `controller.setpoint_timeout_s` ends it in a controlled stop.
+    pub const STREAM: u32 = 3;
+    /// Waypoints of one trajectory over all its parts, at most.
+    pub const MAX_WAYPOINTS: usize = 4096;
+
+    /// An empty request of `kind`.
+    pub fn new(kind: u32, goal: u64, axes: usize) -> Self {
+        Self {
+            kind,
+            count: 0,
+            goal,
+            axes: axes as u32,
+            more: 0,
+            waypoints: [WireWaypoint::default(); GOAL_WAYPOINTS],
+        }
+    }
 }
 
 /// A response of the command service (`tdc::GoalResponse.v1`): a FOLLOW gets
@@ -337,6 +358,8 @@ impl GoalResponse {
     pub const PREEMPTED: u32 = 5;
     /// A STOP done: at rest, holding.
     pub const STOPPED: u32 = 6;
+    /// A part of a trajectory taken; the next part is awaited.
+    pub const PART: u32 = 7;
 
     pub fn new(goal: u64, result: u32, cycle: u64, reason: &str) -> Self {
         Self {
@@ -356,6 +379,7 @@ impl GoalResponse {
             Self::ABORTED => "aborted",
             Self::PREEMPTED => "preempted",
             Self::STOPPED => "stopped",
+            Self::PART => "part",
             _ => "?",
         }
     }
@@ -364,10 +388,110 @@ impl GoalResponse {
         fixed_str(&self.reason)
     }
 
-    /// Whether no further response follows for its goal.
+    /// Whether no further response follows for its request.
     pub fn is_final(&self) -> bool {
         self.result != Self::ACCEPTED
     }
+}
+
+/// Bytes of a [`ParamRequest`]'s argument.
+pub const ARG_BYTES: usize = 256;
+/// Bytes of a [`ParamResponse`]'s text.
+pub const TEXT_BYTES: usize = 2048;
+
+/// A request to the controller's parameter service `P/controller/param`
+/// (`tdc::ParamRequest.v1`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::ParamRequest.v1"))]
+pub struct ParamRequest {
+    /// One of the `ParamRequest` operation constants.
+    pub op: u32,
+    pub reserved: u32,
+    /// The client's id, echoed.
+    pub id: u64,
+    /// GET: the dotted key; SET: `key=value` (as `--set` takes it). UTF-8, NUL-padded.
+    pub arg: [u8; ARG_BYTES],
+}
+
+impl ParamRequest {
+    /// The effective value of a key.
+    pub const GET: u32 = 1;
+    /// One more `--set`, validated as the command line's, applied at a cycle boundary.
+    pub const SET: u32 = 2;
+    /// The supervisor, the effective preset's digest, uptime, cycles, timing, faults.
+    pub const STATUS: u32 = 3;
+    /// Clears a latched fault (faulted → disabled).
+    pub const RESET: u32 = 4;
+    /// A new session with the drive, enabled, holding (disabled → enabled).
+    pub const ENABLE: u32 = 5;
+
+    pub fn new(op: u32, id: u64, arg: &str) -> Self {
+        Self {
+            op,
+            reserved: 0,
+            id,
+            arg: fixed_bytes(arg),
+        }
+    }
+
+    pub fn arg(&self) -> &str {
+        fixed_str(&self.arg)
+    }
+}
+
+/// The answer of the parameter service (`tdc::ParamResponse.v1`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::ParamResponse.v1"))]
+pub struct ParamResponse {
+    pub id: u64,
+    /// [`ParamResponse::OK`] or [`ParamResponse::REFUSED`].
+    pub result: u32,
+    pub reserved: u32,
+    /// SET, RESET, ENABLE: the period from which it holds; GET, STATUS: the latest.
+    pub cycle: u64,
+    /// GET: the value (TOML); SET: `key=value`; STATUS: a JSON object; REFUSED: why.
+    pub text: [u8; TEXT_BYTES],
+}
+
+impl ParamResponse {
+    pub const OK: u32 = 1;
+    pub const REFUSED: u32 = 2;
+
+    pub fn new(id: u64, result: u32, cycle: u64, text: &str) -> Self {
+        Self {
+            id,
+            result,
+            reserved: 0,
+            cycle,
+            text: fixed_bytes(text),
+        }
+    }
+
+    pub fn text(&self) -> &str {
+        fixed_str(&self.text)
+    }
+}
+
+/// One streamed setpoint on `P/controller/setpoint` (`tdc::Setpoint.v1`), for the
+/// STREAM goal `goal`: the reference of the next cycle, SI.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::Setpoint.v1"))]
+pub struct Setpoint {
+    /// 1, 2, 3… per setpoint of the goal.
+    pub seq: u64,
+    /// The STREAM goal's id.
+    pub goal: u64,
+    pub axes: u32,
+    pub reserved: u32,
+    pub pos: [f64; MAX_AXES],
+    pub vel: [f64; MAX_AXES],
+    pub acc: [f64; MAX_AXES],
 }
 
 /// Bytes of a device error's detail text on the wire.

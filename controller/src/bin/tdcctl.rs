@@ -1,12 +1,17 @@
 //! `tdcctl`: the command-line client of a running controller.
 //!
 //! - `tdcctl status [--json]`: the controller's latest state (supervisor state, cycle,
-//!   overruns, per joint reference, position, error, command), from its state stream.
+//!   overruns, per joint reference, position, error, command), from its state stream,
+//!   and from a serving controller its effective preset and digest, uptime, law, timing
+//!   and latched fault.
+//! - `tdcctl get KEY`, `tdcctl set KEY=VALUE`: a serving controller's parameters, by
+//!   the preset's dotted keys; a set is validated as `--set` is, applied at a cycle
+//!   boundary and acknowledged with that cycle.
 //! - `tdcctl watch [--json] [--count N] [--interval-ms MS]`: the state, a few times a
 //!   second (every sample with `--interval-ms 0`), with the samples this monitor missed.
 //! - `tdcctl estop`: raise the emergency stop on the prefix.
-//! - `tdcctl move --to q1,q2,… [--duration-s S]`, `tdcctl trajectory FILE.csv`,
-//!   `tdcctl stop`: goals for a serving controller (`controller --serve`); each waits
+//! - `tdcctl move --to q1,q2,… [--duration-s S]`, `tdcctl trajectory FILE.csv` (any
+//!   length: sent in parts of 16 waypoints), `tdcctl stop`: goals for a serving controller (`controller --serve`); each waits
 //!   for the goal's end and exits 0 (succeeded, stopped), 1 (refused), 2 (aborted) or
 //!   3 (preempted); 4 when nothing could be done (no controller, no answer, a bad
 //!   argument).
@@ -19,10 +24,10 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand};
 use hal::ipc::IpcConfig;
-use hal::ipc::command::CommandClient;
+use hal::ipc::command::{CommandClient, ParamClient};
 use hal::ipc::stream::StateMonitor;
 use hal::message::fixed_str;
-use hal::{GoalRequest, GoalResponse, StateSample, WireWaypoint};
+use hal::{GoalRequest, GoalResponse, ParamRequest, ParamResponse, StateSample};
 
 #[derive(Debug, Parser)]
 #[command(version, about = "Command-line client of a running TDC controller")]
@@ -77,7 +82,7 @@ enum Command {
         no_wait: bool,
     },
     /// Follow the waypoints of a CSV file (header `t_s,<axis name>,…`, positions SI,
-    /// optional `_vel`/`_acc` columns; times from now), up to 16 waypoints.
+    /// optional `_vel`/`_acc` columns; times from now), up to 4096 waypoints.
     Trajectory {
         file: std::path::PathBuf,
         #[arg(long)]
@@ -85,6 +90,66 @@ enum Command {
     },
     /// A controlled stop of the motion; the controller then holds.
     Stop,
+    /// The effective value of a preset key (e.g. controller.joint.0.mbar).
+    Get { key: String },
+    /// Set a preset key while the controller runs (the law, its gains, the envelope),
+    /// validated as --set is; prints the cycle from which it holds.
+    Set {
+        #[arg(value_name = "KEY=VALUE")]
+        assignment: String,
+    },
+    /// Clear a latched fault (faulted -> disabled).
+    Reset,
+    /// Enable a disabled controller: a new session with the drive, holding.
+    Enable,
+}
+
+/// One request to the parameter service and its answer (within 5 s).
+fn param(config: &IpcConfig, op: u32, arg: &str) -> Result<ParamResponse, String> {
+    if arg.len() > hal::message::ARG_BYTES {
+        return Err(format!(
+            "{arg:?}: {} bytes, at most {}",
+            arg.len(),
+            hal::message::ARG_BYTES
+        ));
+    }
+    let client = ParamClient::open(config).map_err(|e| e.to_string())?;
+    if !client.server_present() {
+        return Err(format!(
+            "no controller serves parameters on service prefix {} (is it running with --serve?)",
+            config.service_prefix
+        ));
+    }
+    let pending = client
+        .send(&ParamRequest::new(op, u64::from(std::process::id()), arg))
+        .map_err(|e| e.to_string())?;
+    pending
+        .next(Duration::from_secs(5))
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| "the controller did not answer within 5 s (is it running?)".into())
+}
+
+/// Prints a parameter answer; 0 if taken, 1 if refused.
+fn print_param(r: &ParamResponse, as_json: bool) -> u8 {
+    let ok = r.result == ParamResponse::OK;
+    #[allow(clippy::print_stdout)]
+    if as_json {
+        println!(
+            "{}",
+            serde_json::json!({"result": if ok { "ok" } else { "refused" },
+                "cycle": r.cycle, "text": r.text()})
+        );
+    } else if ok {
+        println!("{} (cycle {})", r.text(), r.cycle);
+    }
+    if ok {
+        0
+    } else {
+        if !as_json {
+            eprintln!("refused: {}", r.text());
+        }
+        1
+    }
 }
 
 /// The controller's joint names, from one sample of its state stream (the monitor is
@@ -124,6 +189,31 @@ fn send_goal(
     as_json: bool,
 ) -> Result<u8, String> {
     let client = CommandClient::open(config).map_err(|e| e.to_string())?;
+    send_goal_with(&client, config, request, no_wait, as_json)
+}
+
+fn print_goal(r: &GoalResponse, as_json: bool) {
+    #[allow(clippy::print_stdout)]
+    if as_json {
+        println!(
+            "{}",
+            serde_json::json!({"goal": r.goal, "result": r.result_name(),
+                "cycle": r.cycle, "reason": r.reason()})
+        );
+    } else if r.reason().is_empty() {
+        println!("{} at cycle {}", r.result_name(), r.cycle);
+    } else {
+        println!("{} at cycle {}: {}", r.result_name(), r.cycle, r.reason());
+    }
+}
+
+fn send_goal_with(
+    client: &CommandClient,
+    config: &IpcConfig,
+    request: &GoalRequest,
+    no_wait: bool,
+    as_json: bool,
+) -> Result<u8, String> {
     if !client.server_present() {
         return Err(format!(
             "no controller serves goals on service prefix {} (is it running with --serve?)",
@@ -142,20 +232,7 @@ fn send_goal(
         {
             Some(r) => {
                 answered = true;
-                #[allow(clippy::print_stdout)]
-                {
-                    if as_json {
-                        println!(
-                            "{}",
-                            serde_json::json!({"goal": r.goal, "result": r.result_name(),
-                                "cycle": r.cycle, "reason": r.reason()})
-                        );
-                    } else if r.reason().is_empty() {
-                        println!("{} at cycle {}", r.result_name(), r.cycle);
-                    } else {
-                        println!("{} at cycle {}: {}", r.result_name(), r.cycle, r.reason());
-                    }
-                }
+                print_goal(&r, as_json);
                 if r.is_final() || no_wait {
                     return Ok(exit_code(&r));
                 }
@@ -248,14 +325,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
                     joints.join(", ")
                 ));
             }
-            let mut request = GoalRequest {
-                kind: GoalRequest::FOLLOW,
-                count: 1,
-                goal: goal_id,
-                axes: to.len() as u32,
-                reserved: 0,
-                waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
-            };
+            let mut request = GoalRequest::new(GoalRequest::FOLLOW, goal_id, to.len());
+            request.count = 1;
             request.waypoints[0].t_s = *duration_s;
             request.waypoints[0].pos[..to.len()].copy_from_slice(to);
             send_goal(&config, &request, *no_wait, cli.json)
@@ -267,46 +338,66 @@ fn run(cli: &Cli) -> Result<u8, String> {
             let label = file.display().to_string();
             let text = std::fs::read_to_string(file).map_err(|e| format!("{label}: {e}"))?;
             let waypoints = controller::plan::parse_csv(&label, &text, &names).map_err(|e| e.0)?;
-            if waypoints.len() > hal::message::GOAL_WAYPOINTS {
+            if waypoints.len() > GoalRequest::MAX_WAYPOINTS {
                 return Err(format!(
-                    "{label}: {} waypoints: one goal carries at most {} (longer trajectories \
-                     in several messages are not built yet)",
+                    "{label}: {} waypoints: a trajectory has at most {}",
                     waypoints.len(),
-                    hal::message::GOAL_WAYPOINTS
+                    GoalRequest::MAX_WAYPOINTS
                 ));
             }
-            let mut request = GoalRequest {
-                kind: GoalRequest::FOLLOW,
-                count: waypoints.len() as u32,
-                goal: goal_id,
-                axes: names.len() as u32,
-                reserved: 0,
-                waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
-            };
-            for (w, from) in request.waypoints.iter_mut().zip(&waypoints) {
-                w.t_s = from.t_s;
-                w.pos = from.pos;
-                if let Some(v) = from.vel {
-                    w.vel = v;
-                    w.has |= 1;
+            let chunks: Vec<_> = waypoints.chunks(hal::message::GOAL_WAYPOINTS).collect();
+            let client = CommandClient::open(&config).map_err(|e| e.to_string())?;
+            for (k, chunk) in chunks.iter().enumerate() {
+                let mut request = GoalRequest::new(GoalRequest::FOLLOW, goal_id, names.len());
+                request.count = chunk.len() as u32;
+                request.more = u32::from(k + 1 < chunks.len());
+                for (w, from) in request.waypoints.iter_mut().zip(chunk.iter()) {
+                    w.t_s = from.t_s;
+                    w.pos = from.pos;
+                    if let Some(v) = from.vel {
+                        w.vel = v;
+                        w.has |= 1;
+                    }
+                    if let Some(a) = from.acc {
+                        w.acc = a;
+                        w.has |= 2;
+                    }
                 }
-                if let Some(a) = from.acc {
-                    w.acc = a;
-                    w.has |= 2;
+                if request.more == 0 {
+                    return send_goal_with(&client, &config, &request, *no_wait, cli.json);
+                }
+                // A part: answered at once, `part` or `refused`.
+                let pending = client.send(&request).map_err(|e| e.to_string())?;
+                let r = pending
+                    .next(Duration::from_secs(5))
+                    .map_err(|e| e.to_string())?
+                    .ok_or("the controller did not answer a part within 5 s")?;
+                if r.result != GoalResponse::PART {
+                    print_goal(&r, cli.json);
+                    return Ok(exit_code(&r));
                 }
             }
-            send_goal(&config, &request, *no_wait, cli.json)
+            Err(format!("{label}: no waypoints"))
         }
         Command::Stop => {
-            let request = GoalRequest {
-                kind: GoalRequest::STOP,
-                count: 0,
-                goal: goal_id,
-                axes: 0,
-                reserved: 0,
-                waypoints: [WireWaypoint::default(); hal::message::GOAL_WAYPOINTS],
-            };
+            let request = GoalRequest::new(GoalRequest::STOP, goal_id, 0);
             send_goal(&config, &request, false, cli.json)
+        }
+        Command::Get { key } => {
+            let r = param(&config, ParamRequest::GET, key)?;
+            Ok(print_param(&r, cli.json))
+        }
+        Command::Set { assignment } => {
+            let r = param(&config, ParamRequest::SET, assignment)?;
+            Ok(print_param(&r, cli.json))
+        }
+        Command::Reset => {
+            let r = param(&config, ParamRequest::RESET, "")?;
+            Ok(print_param(&r, cli.json))
+        }
+        Command::Enable => {
+            let r = param(&config, ParamRequest::ENABLE, "")?;
+            Ok(print_param(&r, cli.json))
         }
         Command::Estop => {
             let n = hal::ipc::estop::raise(&config).map_err(|e| e.to_string())?;
@@ -332,7 +423,43 @@ fn run(cli: &Cli) -> Result<u8, String> {
                 .map_err(|e| e.to_string())?
             {
                 Some(s) => {
-                    print(&s, 0, cli.json);
+                    // A serving controller adds its preset, digest, uptime and faults.
+                    let served = ParamClient::open(&config)
+                        .ok()
+                        .filter(ParamClient::server_present)
+                        .and_then(|_| param(&config, ParamRequest::STATUS, "").ok())
+                        .and_then(|r| serde_json::from_str::<serde_json::Value>(r.text()).ok());
+                    #[allow(clippy::print_stdout)]
+                    if cli.json {
+                        let mut v = json(&s, 0);
+                        if let (Some(serde_json::Value::Object(m)), Some(o)) =
+                            (served, v.as_object_mut())
+                        {
+                            for (k, x) in m {
+                                // The sample's own fields (state, cycle) are newer.
+                                o.entry(k).or_insert(x);
+                            }
+                        }
+                        println!("{v}");
+                    } else {
+                        println!("{}", line(&s, 0));
+                        if let Some(v) = served {
+                            println!(
+                                "preset {} ({}) digest {} law {} sets {} uptime {:.1} s drive {}{}",
+                                v["preset"].as_str().unwrap_or("?"),
+                                v["source"].as_str().unwrap_or("?"),
+                                v["digest"].as_str().unwrap_or("?"),
+                                v["law"].as_str().unwrap_or("?"),
+                                v["sets"],
+                                v["uptime_s"].as_f64().unwrap_or(0.0),
+                                v["drive"].as_str().unwrap_or("?"),
+                                match v["latched"].as_str() {
+                                    Some(c) => format!(" latched: {c}"),
+                                    None => String::new(),
+                                }
+                            );
+                        }
+                    }
                     Ok(0)
                 }
                 None => Err(format!(

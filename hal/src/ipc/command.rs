@@ -1,8 +1,12 @@
-//! The controller's command service: a request-response service `P/controller/command`
-//! with one server (the controller's command thread, never its loop) and up to
-//! [`MAX_CLIENTS`] clients (`tdcctl`, a planner). A client sends a [`GoalRequest`]; the
-//! server answers with a stream of [`GoalResponse`]s on the same request: `accepted` or
-//! `refused`, then the goal's end (`succeeded`, `aborted`, `preempted`, `stopped`).
+//! The controller's request-response services, each with one server (the controller's
+//! command thread, never its loop) and up to [`MAX_CLIENTS`] clients (`tdcctl`, a
+//! planner, a Python script):
+//!
+//! - `P/controller/command`: a client sends a [`GoalRequest`]; the server answers with a
+//!   stream of [`GoalResponse`]s on the same request: `accepted` or `refused`, then the
+//!   goal's end (`succeeded`, `aborted`, `preempted`, `stopped`).
+//! - `P/controller/param`: a [`ParamRequest`] (get, set, status, reset, enable) gets
+//!   one [`ParamResponse`].
 
 use core::fmt::Debug;
 use std::time::{Duration, Instant};
@@ -11,42 +15,67 @@ use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
 use iceoryx2::port::server::Server;
-use iceoryx2::prelude::{PortFactory as _, ServiceName};
+use iceoryx2::prelude::{PortFactory as _, ServiceName, ZeroCopySend};
 use iceoryx2::service::port_factory::request_response::PortFactory;
 
 use super::endpoint::{Domain, Service, side_node};
 use super::{IpcConfig, IpcError};
 use crate::backend::{ErrorKind, HalError};
-use crate::message::{GoalRequest, GoalResponse};
+use crate::message::{GoalRequest, GoalResponse, ParamRequest, ParamResponse};
 
-/// Clients that may command one controller at once.
+/// Clients that may command one controller at once (per service).
 pub const MAX_CLIENTS: usize = 4;
 
-type Factory = PortFactory<Service, GoalRequest, (), GoalResponse, ()>;
+/// A request-response pair of this module: its service name and what its ports are
+/// called in errors.
+pub trait Pair: Debug + ZeroCopySend + Copy + 'static {
+    type Response: Debug + ZeroCopySend + Copy + 'static;
+    fn service(config: &IpcConfig) -> String;
+    const NODE: &'static str;
+}
+
+impl Pair for GoalRequest {
+    type Response = GoalResponse;
+    fn service(config: &IpcConfig) -> String {
+        config.command_service_name()
+    }
+    const NODE: &'static str = "tdc-command";
+}
+
+impl Pair for ParamRequest {
+    type Response = ParamResponse;
+    fn service(config: &IpcConfig) -> String {
+        config.param_service()
+    }
+    const NODE: &'static str = "tdc-param";
+}
+
+type Factory<Q> = PortFactory<Service, Q, (), <Q as Pair>::Response, ()>;
 
 /// A request being answered, held by the server until its goal ends.
-pub type ActiveGoal = ActiveRequest<Service, GoalRequest, (), GoalResponse, ()>;
+pub type Active<Q> = ActiveRequest<Service, Q, (), <Q as Pair>::Response, ()>;
+pub type ActiveGoal = Active<GoalRequest>;
 
-struct Opened<P> {
+struct Opened<Q: Pair, P> {
     port: P,
-    _service: Factory,
+    service: Factory<Q>,
     _node: iceoryx2::node::Node<Service>,
     _domain: Domain,
 }
 
-fn open<P>(
+fn open<Q: Pair, P>(
     config: &IpcConfig,
     node_name: &str,
-    make: impl FnOnce(&Factory) -> Result<P, IpcError>,
-) -> Result<Opened<P>, IpcError> {
-    let name = config.command_service_name();
+    make: impl FnOnce(&Factory<Q>) -> Result<P, IpcError>,
+) -> Result<Opened<Q, P>, IpcError> {
+    let name = Q::service(config);
     let (node, domain) = side_node(config, node_name)?;
     let service = node
         .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
             service: name.clone(),
             reason: format!("{e:?}"),
         })?)
-        .request_response::<GoalRequest, GoalResponse>()
+        .request_response::<Q, Q::Response>()
         .max_servers(1)
         .max_clients(MAX_CLIENTS)
         .max_active_requests_per_client(4)
@@ -66,28 +95,33 @@ fn open<P>(
     let port = make(&service)?;
     Ok(Opened {
         port,
-        _service: service,
+        service,
         _node: node,
         _domain: domain,
     })
 }
 
 /// The controller's end (its command thread).
-pub struct CommandServer {
-    opened: Opened<Server<Service, GoalRequest, (), GoalResponse, ()>>,
+pub struct RequestServer<Q: Pair> {
+    opened: Opened<Q, Server<Service, Q, (), Q::Response, ()>>,
 }
 
-impl Debug for CommandServer {
+pub type CommandServer = RequestServer<GoalRequest>;
+pub type ParamServer = RequestServer<ParamRequest>;
+
+impl<Q: Pair> Debug for RequestServer<Q> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("CommandServer").finish_non_exhaustive()
+        f.debug_struct("RequestServer")
+            .field("service", &self.opened.service.name())
+            .finish_non_exhaustive()
     }
 }
 
-impl CommandServer {
-    /// Opens (or creates) the command service; refused if another controller serves it.
+impl<Q: Pair> RequestServer<Q> {
+    /// Opens (or creates) the service; refused if another controller serves it.
     pub fn open(config: &IpcConfig) -> Result<Self, IpcError> {
-        let (service, prefix) = (config.command_service_name(), config.service_prefix.clone());
-        let opened = open(config, "tdc-command", |f| {
+        let (service, prefix) = (Q::service(config), config.service_prefix.clone());
+        let opened = open::<Q, _>(config, Q::NODE, |f| {
             f.server_builder().create().map_err(|_| IpcError::Taken {
                 service,
                 role: "command server",
@@ -99,50 +133,55 @@ impl CommandServer {
     }
 
     /// The next request, if one has come.
-    pub fn receive(&self) -> Result<Option<ActiveGoal>, HalError> {
+    pub fn receive(&self) -> Result<Option<Active<Q>>, HalError> {
         self.opened
             .port
             .receive()
-            .map_err(|_| HalError::new(ErrorKind::Transport, "cannot receive a command"))
+            .map_err(|_| HalError::new(ErrorKind::Transport, "cannot receive a request"))
     }
 }
 
 /// Sends one response on a request being answered.
-pub fn respond(request: &ActiveGoal, response: &GoalResponse) -> Result<(), HalError> {
+pub fn respond<Q: Pair>(request: &Active<Q>, response: &Q::Response) -> Result<(), HalError> {
     request
         .send_copy(*response)
         .map_err(|_| HalError::new(ErrorKind::Transport, "cannot send a response"))
 }
 
 /// A client's end (`tdcctl`).
-pub struct CommandClient {
-    opened: Opened<Client<Service, GoalRequest, (), GoalResponse, ()>>,
+pub struct RequestClient<Q: Pair> {
+    opened: Opened<Q, Client<Service, Q, (), Q::Response, ()>>,
     prefix: String,
 }
 
-impl Debug for CommandClient {
+pub type CommandClient = RequestClient<GoalRequest>;
+pub type ParamClient = RequestClient<ParamRequest>;
+
+impl<Q: Pair> Debug for RequestClient<Q> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("CommandClient")
+        f.debug_struct("RequestClient")
             .field("prefix", &self.prefix)
             .finish_non_exhaustive()
     }
 }
 
 /// A sent request whose responses are awaited.
-pub struct PendingGoal {
-    pending: PendingResponse<Service, GoalRequest, (), GoalResponse, ()>,
+pub struct Pending<Q: Pair> {
+    pending: PendingResponse<Service, Q, (), Q::Response, ()>,
 }
 
-impl Debug for PendingGoal {
+pub type PendingGoal = Pending<GoalRequest>;
+
+impl<Q: Pair> Debug for Pending<Q> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("PendingGoal").finish_non_exhaustive()
+        f.debug_struct("Pending").finish_non_exhaustive()
     }
 }
 
-impl PendingGoal {
+impl<Q: Pair> Pending<Q> {
     /// The next response, waiting at most `timeout` (polled every millisecond); `None`
     /// on timeout.
-    pub fn next(&self, timeout: Duration) -> Result<Option<GoalResponse>, HalError> {
+    pub fn next(&self, timeout: Duration) -> Result<Option<Q::Response>, HalError> {
         let end = Instant::now() + timeout;
         loop {
             if let Some(r) = self
@@ -165,14 +204,14 @@ impl PendingGoal {
     }
 }
 
-impl CommandClient {
-    /// Opens the command service as a client (at most [`MAX_CLIENTS`] at once).
+impl<Q: Pair> RequestClient<Q> {
+    /// Opens the service as a client (at most [`MAX_CLIENTS`] at once).
     pub fn open(config: &IpcConfig) -> Result<Self, IpcError> {
-        let service = config.command_service_name();
-        let opened = open(config, "tdc-client", |f| {
+        let service = Q::service(config);
+        let opened = open::<Q, _>(config, "tdc-client", |f| {
             f.client_builder().create().map_err(|e| IpcError::Port {
                 service,
-                port: "command client",
+                port: "client",
                 reason: format!("{e:?}: at most {MAX_CLIENTS} clients at once"),
             })
         })?;
@@ -182,18 +221,18 @@ impl CommandClient {
         })
     }
 
-    /// Whether a controller serves the commands.
+    /// Whether a controller serves the service.
     pub fn server_present(&self) -> bool {
-        self.opened._service.dynamic_config().number_of_servers() > 0
+        self.opened.service.dynamic_config().number_of_servers() > 0
     }
 
     /// Sends `request`.
-    pub fn send(&self, request: &GoalRequest) -> Result<PendingGoal, HalError> {
+    pub fn send(&self, request: &Q) -> Result<Pending<Q>, HalError> {
         let pending = self
             .opened
             .port
             .send_copy(*request)
             .map_err(|_| HalError::new(ErrorKind::Transport, "cannot send the request"))?;
-        Ok(PendingGoal { pending })
+        Ok(Pending { pending })
     }
 }

@@ -116,6 +116,16 @@ impl IpcConfig {
         format!("{}/controller/command", self.service_prefix)
     }
 
+    /// `"<prefix>/controller/param"`: parameters and status (request-response).
+    pub fn param_service(&self) -> String {
+        format!("{}/controller/param", self.service_prefix)
+    }
+
+    /// `"<prefix>/controller/setpoint"`: streamed setpoints (publish-subscribe).
+    pub fn setpoint_service(&self) -> String {
+        format!("{}/controller/setpoint", self.service_prefix)
+    }
+
     /// `"<prefix>/estop"`: the emergency stop (an event service).
     pub fn estop_service(&self) -> String {
         format!("{}/estop", self.service_prefix)
