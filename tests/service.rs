@@ -207,9 +207,9 @@ impl Serving {
         serde_json::from_str(out.trim()).expect("status JSON")
     }
 
-    /// Ctrl-C: a controlled stop, the drive disabled; then the recording's
-    /// (cycle, reference) of axis `axis`, and nothing left in /dev/shm.
-    fn finish(self, axis: usize) -> Vec<(u64, f64)> {
+    /// Ctrl-C: a controlled stop, the drive disabled; then the recording's text, and
+    /// nothing left in /dev/shm.
+    fn finish_text(self) -> String {
         self.ctl.signal(bins::SIGINT);
         let (status, _, log) = self.ctl.finish();
         assert_eq!(status.code(), Some(130), "{log}");
@@ -217,7 +217,12 @@ impl Serving {
             shm_files(&IpcConfig::new(&self.prefix).file_prefix()),
             Vec::<String>::new()
         );
-        let text = std::fs::read_to_string(&self.record).expect("recording");
+        std::fs::read_to_string(&self.record).expect("recording")
+    }
+
+    /// [`finish_text`](Self::finish_text), as the (cycle, reference) of axis `axis`.
+    fn finish(self, axis: usize) -> Vec<(u64, f64)> {
+        let text = self.finish_text();
         text.lines()
             .skip(1)
             .filter(|l| !l.starts_with('#'))
@@ -419,5 +424,80 @@ fn a_goal_running_when_the_controller_stops_is_answered_not_left_waiting() {
     assert!(
         out.contains("aborted") && out.contains("the controller stopped serving"),
         "{out}"
+    );
+}
+
+#[test]
+fn a_gain_set_while_moving_holds_from_its_cycle_without_a_jump_and_a_bad_one_is_refused_as_set_is()
+{
+    let s = serve("retune", "faraman-at2", &[]);
+    let (code, before, err) = s.tdcctl(&["get", "controller.joint.1.natural_frequency_rad_s"]);
+    assert_eq!(code, Some(0), "{err}");
+    let omega: f64 = before.split_whitespace().next().expect("value").parse().expect("number");
+    // The shoulder moving (it carries the arm's weight: its command changes every cycle).
+    let mut mover = bins::tdcctl()
+        .args(["--service-prefix", &s.prefix, "move"])
+        .args(["--to", "0,0.9,3.141592653589793", "--duration-s", "2"])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("tdcctl");
+    std::thread::sleep(Duration::from_millis(800));
+    let set = format!("controller.joint.1.natural_frequency_rad_s={}", omega * 1.5);
+    let (code, out, err) = s.tdcctl(&["set", &set]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.starts_with(&set), "{out}");
+    let at: u64 = out
+        .split("(cycle ")
+        .nth(1)
+        .and_then(|c| c.trim_end().strip_suffix(')'))
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("no cycle in {out:?}"));
+    // An invalid set: refused with the words `--set` gets at start-up, nothing changed.
+    let bad = "controller.joint.1.mbar=-1";
+    let (code, _, refusal) = s.tdcctl(&["set", bad]);
+    assert_eq!(code, Some(1), "{refusal}");
+    let cli = bins::controller()
+        .args(["--preset", "faraman-at2", "--set", bad])
+        .output()
+        .expect("controller");
+    let cli_err = String::from_utf8_lossy(&cli.stderr);
+    let words = cli_err
+        .lines()
+        .find_map(|l| l.strip_prefix("error: "))
+        .expect("the command line's error");
+    assert_eq!(refusal.trim(), format!("refused: {words}"));
+    let (_, mbar, _) = s.tdcctl(&["get", "controller.joint.1.mbar"]);
+    assert!(mbar.starts_with("0.024 "), "unchanged: {mbar}");
+    let (_, now, _) = s.tdcctl(&["get", "controller.joint.1.natural_frequency_rad_s"]);
+    assert!(now.starts_with(&format!("{} ", omega * 1.5)), "{now}");
+    assert_eq!(mover.wait().expect("move").code(), Some(0), "the move succeeded");
+    let text = s.finish_text();
+    // Recorded where it took effect.
+    let note = format!("# set cycle={at} ");
+    let line = text
+        .lines()
+        .find(|l| l.starts_with(&note))
+        .unwrap_or_else(|| panic!("no `{note}` line"));
+    assert!(line.contains(&set) && line.contains(&format!("(was {omega:?})")), "{line}");
+    // The shoulder's command (column 3 + 5·1 + 3) across the change, against the
+    // largest step of the 200 cycles before it.
+    let rows: Vec<(u64, f64)> = text
+        .lines()
+        .skip(1)
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[1].parse().expect("cycle"), f[11].parse().expect("cmd"))
+        })
+        .collect();
+    let k = rows.iter().position(|r| r.0 == at).expect("the cycle recorded");
+    let step = |i: usize| (rows[i].1 - rows[i - 1].1).abs();
+    let normal = (k - 200..k).map(step).fold(0.0, f64::max);
+    let across = step(k).max(step(k + 1));
+    println!("command step across the set {across:.3e}, largest of the 200 cycles before {normal:.3e}");
+    assert!(normal > 0.0, "the shoulder's command moved before the set");
+    assert!(
+        across <= normal,
+        "the set stepped the command by {across:e}, a normal cycle by at most {normal:e}"
     );
 }
