@@ -433,7 +433,12 @@ fn a_gain_set_while_moving_holds_from_its_cycle_without_a_jump_and_a_bad_one_is_
     let s = serve("retune", "faraman-at2", &[]);
     let (code, before, err) = s.tdcctl(&["get", "controller.joint.1.natural_frequency_rad_s"]);
     assert_eq!(code, Some(0), "{err}");
-    let omega: f64 = before.split_whitespace().next().expect("value").parse().expect("number");
+    let omega: f64 = before
+        .split_whitespace()
+        .next()
+        .expect("value")
+        .parse()
+        .expect("number");
     // The shoulder moving (it carries the arm's weight: its command changes every cycle).
     let mut mover = bins::tdcctl()
         .args(["--service-prefix", &s.prefix, "move"])
@@ -470,7 +475,11 @@ fn a_gain_set_while_moving_holds_from_its_cycle_without_a_jump_and_a_bad_one_is_
     assert!(mbar.starts_with("0.024 "), "unchanged: {mbar}");
     let (_, now, _) = s.tdcctl(&["get", "controller.joint.1.natural_frequency_rad_s"]);
     assert!(now.starts_with(&format!("{} ", omega * 1.5)), "{now}");
-    assert_eq!(mover.wait().expect("move").code(), Some(0), "the move succeeded");
+    assert_eq!(
+        mover.wait().expect("move").code(),
+        Some(0),
+        "the move succeeded"
+    );
     let text = s.finish_text();
     // Recorded where it took effect.
     let note = format!("# set cycle={at} ");
@@ -478,7 +487,10 @@ fn a_gain_set_while_moving_holds_from_its_cycle_without_a_jump_and_a_bad_one_is_
         .lines()
         .find(|l| l.starts_with(&note))
         .unwrap_or_else(|| panic!("no `{note}` line"));
-    assert!(line.contains(&set) && line.contains(&format!("(was {omega:?})")), "{line}");
+    assert!(
+        line.contains(&set) && line.contains(&format!("(was {omega:?})")),
+        "{line}"
+    );
     // The shoulder's command (column 3 + 5·1 + 3) across the change, against the
     // largest step of the 200 cycles before it.
     let rows: Vec<(u64, f64)> = text
@@ -490,14 +502,87 @@ fn a_gain_set_while_moving_holds_from_its_cycle_without_a_jump_and_a_bad_one_is_
             (f[1].parse().expect("cycle"), f[11].parse().expect("cmd"))
         })
         .collect();
-    let k = rows.iter().position(|r| r.0 == at).expect("the cycle recorded");
+    let k = rows
+        .iter()
+        .position(|r| r.0 == at)
+        .expect("the cycle recorded");
     let step = |i: usize| (rows[i].1 - rows[i - 1].1).abs();
     let normal = (k - 200..k).map(step).fold(0.0, f64::max);
     let across = step(k).max(step(k + 1));
-    println!("command step across the set {across:.3e}, largest of the 200 cycles before {normal:.3e}");
+    println!(
+        "command step across the set {across:.3e}, largest of the 200 cycles before {normal:.3e}"
+    );
     assert!(normal > 0.0, "the shoulder's command moved before the set");
     assert!(
         across <= normal,
         "the set stepped the command by {across:e}, a normal cycle by at most {normal:e}"
+    );
+}
+
+#[test]
+fn streamed_setpoints_are_followed_and_a_stream_that_stops_coming_ends_in_a_controlled_stop() {
+    let s = serve("stream", "faraman-at2", &[]);
+    let home = "0.7853981633974483,3.141592653589793";
+    // A planner streaming at 1 kHz: the waist to 0.05 rad in 1 s, then a stop.
+    let (code, out, err) = s.tdcctl(&[
+        "stream",
+        "--to",
+        &format!("0.05,{home}"),
+        "--duration-s",
+        "1",
+    ]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let words: Vec<&str> = out
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    assert_eq!(words, ["accepted", "preempted", "stopped"], "{out}");
+    let waist = s.status()["joints"][0]["reference"].as_f64().expect("ref");
+    assert!(
+        (waist - 0.05).abs() < 1e-3,
+        "the stream's end held: {waist}"
+    );
+    // Setpoints that stop coming half-way: the stream's timeout, a controlled stop, an
+    // aborted stream with the reason; the controller holds, enabled.
+    let (code, out, err) = s.tdcctl(&[
+        "stream",
+        "--to",
+        &format!("0.0,{home}"),
+        "--duration-s",
+        "1",
+        "--stop-after-s",
+        "0.5",
+    ]);
+    assert_eq!(code, Some(2), "{out}{err}");
+    let (word, aborted_at) = result(&out);
+    assert_eq!(word, "aborted", "{out}");
+    assert!(out.contains("setpoint_timeout_s"), "{out}");
+    std::thread::sleep(Duration::from_millis(600));
+    assert_eq!(s.status()["state"], "enabled");
+    let rows = s.finish(0);
+    // Followed without a jump: the waist's reference moved less per period than its
+    // speed bound allows (0.4386 rad/s, 0.44 mrad a period), over the whole run.
+    let steps = rows
+        .windows(2)
+        .map(|w| (w[1].1 - w[0].1).abs() / (w[1].0 - w[0].0) as f64);
+    let largest = steps.fold(0.0, f64::max);
+    assert!(
+        largest < 0.4386e-3,
+        "largest reference step {largest:e} rad per period"
+    );
+    // Stopped: from the abort on the reference decelerates to rest and stays there.
+    let k = rows
+        .iter()
+        .position(|r| r.0 >= aborted_at)
+        .expect("abort recorded");
+    let rest = rows[rows.len() - 150].1;
+    assert!(
+        rows[rows.len() - 150..rows.len() - 100]
+            .iter()
+            .all(|r| (r.1 - rest).abs() < 1e-9)
+    );
+    assert!(
+        rows[k].1 > 0.0 && rest > 0.0 && rest < 0.05,
+        "stopped between: {rest}"
     );
 }

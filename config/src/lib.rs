@@ -158,6 +158,8 @@ pub struct ControllerParams {
     pub envelope: [AxisEnvelope; MAX_AXES],
     /// How long after its last waypoint a trajectory may take to reach its goal, s.
     pub goal_time_s: f64,
+    /// A setpoint stream's longest gap before its controlled stop, s.
+    pub setpoint_timeout_s: f64,
 }
 
 /// The motion envelope of one axis, SI (rad or m, and the command's unit). Checked every

@@ -68,6 +68,9 @@ pub struct RawController {
     /// A waypoint trajectory succeeds when every joint is within its `goal_tolerance`
     /// no later than this long after its last waypoint's time, s (default 1).
     pub goal_time_s: Option<f64>,
+    /// A setpoint stream whose next setpoint has not come for this long ends in a
+    /// controlled stop, s (default 0.02: 20 periods at 1 kHz).
+    pub setpoint_timeout_s: Option<f64>,
     pub joint: Vec<RawJointGains>,
 }
 

@@ -8,7 +8,8 @@ use crate::{ConfigError, LawKind, Preset, Source};
 
 /// Keys a running controller takes, as patterns (`N`: a joint index).
 pub const ONLINE_KEYS: &str = "controller.law, controller.lowpass_cutoff_rad_s, \
-     controller.goal_time_s, controller.joint.N.<gain or envelope key>";
+     controller.goal_time_s, controller.setpoint_timeout_s, \
+     controller.joint.N.<gain or envelope key>";
 
 /// A running controller's effective preset and how it got there.
 #[derive(Debug, Clone)]
@@ -88,6 +89,7 @@ impl Tunable {
         let effective = match p.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
             ["controller", "law"] => Some(format!("\"{}\"", law_name(c.law))),
             ["controller", "goal_time_s"] => Some(number(c.goal_time_s)),
+            ["controller", "setpoint_timeout_s"] => Some(number(c.setpoint_timeout_s)),
             ["controller", "joint", n, field] => {
                 let i: usize = n
                     .parse()
@@ -151,8 +153,10 @@ impl Tunable {
         let p = parts(key);
         let online = matches!(
             p.iter().map(String::as_str).collect::<Vec<_>>().as_slice(),
-            ["controller", "law" | "lowpass_cutoff_rad_s" | "goal_time_s"]
-                | ["controller", "joint", _, _]
+            [
+                "controller",
+                "law" | "lowpass_cutoff_rad_s" | "goal_time_s" | "setpoint_timeout_s"
+            ] | ["controller", "joint", _, _]
         );
         if !online {
             return Err(err(format!(

@@ -11,6 +11,9 @@ use crate::plan::Plan;
 use crate::recorder::Note;
 use crate::supervisor::State;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use hal::DriveBackend;
 
 /// A command for the loop, with the command thread's id for it.
@@ -27,6 +30,9 @@ pub enum Command {
     },
     /// A controlled stop of the motion, then hold.
     Halt { id: u64 },
+    /// Follow the setpoints streamed for the client's goal `goal` (preempting a running
+    /// goal).
+    Stream { id: u64, goal: u64 },
     /// Parameters set online, from the next cycle on; `note` goes to the recording.
     Retune {
         id: u64,
@@ -103,6 +109,17 @@ pub struct CommandPort {
     reference: rtrb::Producer<LoopStatus>,
     /// A parameter change taken this cycle, for the recording.
     note: Option<Note>,
+    /// Setpoints from the setpoint thread, and whether the loop streams (the thread
+    /// polls fast only then).
+    setpoints: rtrb::Consumer<hal::Setpoint>,
+    streaming: Arc<AtomicBool>,
+    /// The client's goal id of the stream running.
+    stream_goal: Option<u64>,
+    /// Setpoints taken, and those of the running stream skipped (a newer one came in
+    /// the same period, or the client's `seq` jumped).
+    pub setpoints_taken: u64,
+    pub setpoints_skipped: u64,
+    last_setpoint_seq: u64,
     /// The goal running, and the halt under way.
     goal: Option<u64>,
     halt: Option<u64>,
@@ -118,6 +135,9 @@ pub struct CommandThreadEnd {
     pub outbox: rtrb::Consumer<Event>,
     /// The loop after its latest cycle (the reference starts the next plan).
     pub reference: rtrb::Consumer<LoopStatus>,
+    /// Setpoints for the loop (the setpoint thread's end), and whether it streams.
+    pub setpoints: rtrb::Producer<hal::Setpoint>,
+    pub streaming: Arc<AtomicBool>,
 }
 
 /// A connected pair of ends.
@@ -125,12 +145,20 @@ pub fn channel() -> (CommandPort, CommandThreadEnd) {
     let (inbox_tx, inbox_rx) = rtrb::RingBuffer::new(16);
     let (outbox_tx, outbox_rx) = rtrb::RingBuffer::new(256);
     let (ref_tx, ref_rx) = rtrb::RingBuffer::new(64);
+    let (sp_tx, sp_rx) = rtrb::RingBuffer::new(64);
+    let streaming = Arc::new(AtomicBool::new(false));
     (
         CommandPort {
             inbox: inbox_rx,
             outbox: outbox_tx,
             reference: ref_tx,
             note: None,
+            setpoints: sp_rx,
+            streaming: Arc::clone(&streaming),
+            stream_goal: None,
+            setpoints_taken: 0,
+            setpoints_skipped: 0,
+            last_setpoint_seq: 0,
             goal: None,
             halt: None,
             lost_events: 0,
@@ -139,6 +167,8 @@ pub fn channel() -> (CommandPort, CommandThreadEnd) {
             inbox: inbox_tx,
             outbox: outbox_rx,
             reference: ref_rx,
+            setpoints: sp_tx,
+            streaming,
         },
     )
 }
@@ -154,11 +184,33 @@ impl CommandPort {
         }
     }
 
-    /// Before a cycle: takes at most one command.
+    /// Before a cycle: takes at most one command, then the newest setpoint of a stream.
     pub fn before<B: DriveBackend>(&mut self, ctl: &mut Controller<B>) {
-        let Ok(command) = self.inbox.pop() else {
-            return;
-        };
+        if let Ok(command) = self.inbox.pop() {
+            self.take(ctl, command);
+        }
+        let streaming = ctl.streaming();
+        let mut newest = None;
+        while let Ok(sp) = self.setpoints.pop() {
+            if streaming && Some(sp.goal) == self.stream_goal {
+                if newest.is_some() || sp.seq > self.last_setpoint_seq + 1 {
+                    self.setpoints_skipped += 1;
+                }
+                self.last_setpoint_seq = sp.seq;
+                newest = Some(sp);
+            }
+        }
+        if let Some(sp) = newest {
+            self.setpoints_taken += 1;
+            // A bad setpoint aborts the stream (the goal's end reports why).
+            let _ = ctl.setpoint(&sp);
+        }
+        if self.streaming.load(Ordering::Relaxed) != ctl.streaming() {
+            self.streaming.store(ctl.streaming(), Ordering::Relaxed);
+        }
+    }
+
+    fn take<B: DriveBackend>(&mut self, ctl: &mut Controller<B>, command: Command) {
         let cycle = ctl.cycles();
         match command {
             Command::Follow { id, plan, built_at } if cycle.saturating_sub(built_at) > STALE => {
@@ -190,6 +242,18 @@ impl CommandPort {
                         self.send(Event::Preempted { id: prev, cycle });
                     }
                     self.halt = Some(id);
+                    self.send(Event::Accepted { id, cycle });
+                }
+                Err(why) => self.send(Event::Refused { id, why }),
+            },
+            Command::Stream { id, goal } => match ctl.stream() {
+                Ok(preempted) => {
+                    if let (true, Some(prev)) = (preempted, self.goal) {
+                        self.send(Event::Preempted { id: prev, cycle });
+                    }
+                    self.goal = Some(id);
+                    self.stream_goal = Some(goal);
+                    self.last_setpoint_seq = 0;
                     self.send(Event::Accepted { id, cycle });
                 }
                 Err(why) => self.send(Event::Refused { id, why }),

@@ -233,8 +233,36 @@ pub struct Controller<B> {
     goal_time_s: f64,
     /// Serving (`controller --serve`): goals come and go, an aborted one holds.
     serving: bool,
+    /// A setpoint stream in place of the plan (serving).
+    stream: Option<Stream>,
+    setpoint_timeout_s: f64,
     /// The stamp of the command sent last.
     last_stamp: Option<u64>,
+}
+
+/// A setpoint stream: the newest setpoint and the period it came for.
+#[derive(Debug, Clone, Copy)]
+struct Stream {
+    last: Reference,
+    at: u64,
+}
+
+impl Stream {
+    /// The reference at `cycle`: the setpoint itself at its own period, then held at
+    /// its velocity (no acceleration) until the next comes.
+    fn at(&self, cycle: u64, period_s: f64) -> Reference {
+        let n = cycle.saturating_sub(self.at);
+        if n == 0 {
+            return self.last;
+        }
+        let dt = n as f64 * period_s;
+        let mut r = self.last;
+        for i in 0..MAX_AXES {
+            r.pos[i] += r.vel[i] * dt;
+            r.acc[i] = 0.0;
+        }
+        r
+    }
 }
 
 /// Where a waypoint trajectory stands.
@@ -388,6 +416,8 @@ impl<B: DriveBackend> Controller<B> {
             goal: Goal::None,
             goal_time_s: preset.controller.goal_time_s,
             serving: false,
+            stream: None,
+            setpoint_timeout_s: preset.controller.setpoint_timeout_s,
         }
     }
 
@@ -399,6 +429,7 @@ impl<B: DriveBackend> Controller<B> {
         self.law.retune(params);
         self.envelope = Envelope::new(params.envelope, self.axes, self.period_s);
         self.goal_time_s = params.goal_time_s;
+        self.setpoint_timeout_s = params.setpoint_timeout_s;
     }
 
     /// The record of the last cycle that failed after its command was sent (its
@@ -522,9 +553,10 @@ impl<B: DriveBackend> Controller<B> {
     /// period `cycle`.
     fn source_at(&self, cycle: u64) -> Reference {
         let t = cycle as f64 * self.period_s;
-        match (&self.stop, &self.plan) {
-            (Some(stop), _) => stop.at(t),
-            (None, Some((plan, start))) => {
+        match (&self.stop, &self.stream, &self.plan) {
+            (Some(stop), _, _) => stop.at(t),
+            (None, Some(stream), _) => stream.at(cycle, self.period_s),
+            (None, None, Some((plan, start))) => {
                 plan.at(cycle.saturating_sub(*start) as f64 * self.period_s)
             }
             _ => self.trajectory.at(t),
@@ -553,8 +585,101 @@ impl<B: DriveBackend> Controller<B> {
         plan.restart_from(&next);
         let preempted = self.goal == Goal::Running;
         let old = self.plan.replace((plan, self.cycle)).map(|(p, _)| p);
+        self.stream = None;
         self.goal = Goal::Running;
         Ok((old, preempted))
+    }
+
+    /// Serving: a setpoint stream replaces what runs, from the reference it would have
+    /// had at the next cycle (held there until the first setpoint comes). Returns
+    /// whether a goal was running (preempted). Refused as [`install`](Self::install) is.
+    pub fn stream(&mut self) -> Result<bool, NotNow> {
+        if !self.serving {
+            return Err(NotNow::NotServing);
+        }
+        match self.supervisor.state() {
+            State::Stopping => return Err(NotNow::Stopping),
+            State::Enabled => {}
+            s => return Err(NotNow::NotCommanding(s)),
+        }
+        // Where the reference is, at its velocity, until the first setpoint comes.
+        let mut last = self.source_at(self.cycle);
+        last.acc = [0.0; MAX_AXES];
+        let preempted = self.goal == Goal::Running;
+        self.stream = Some(Stream {
+            last,
+            at: self.cycle,
+        });
+        self.goal = Goal::Running;
+        Ok(preempted)
+    }
+
+    /// Whether a setpoint stream runs (setpoints are taken).
+    pub fn streaming(&self) -> bool {
+        self.stream.is_some() && self.stop.is_none() && self.goal == Goal::Running
+    }
+
+    /// A streamed setpoint for this cycle (before it). Validated against the envelope:
+    /// finite, inside the soft limits, the speed and acceleration bounds, and within
+    /// `velocity_max` over the periods since the last setpoint of where the stream's
+    /// reference is. A bad one aborts the stream: a controlled stop, then hold.
+    /// Allocation-free.
+    pub fn setpoint(&mut self, sp: &hal::Setpoint) -> Result<(), Trip> {
+        let Some(stream) = self.stream.filter(|_| self.streaming()) else {
+            return Ok(());
+        };
+        let predicted = stream.at(self.cycle, self.period_s);
+        let periods = self.cycle.saturating_sub(stream.at).max(1) as f64;
+        let mut next = Reference::default();
+        for i in 0..self.axes {
+            let e = self.envelope.axis(i);
+            let (p, v, a) = (sp.pos[i], sp.vel[i], sp.acc[i]);
+            let jump = p - predicted.pos[i];
+            let bad = if !(p.is_finite() && v.is_finite() && a.is_finite()) {
+                Some((f64::NAN, 0.0))
+            } else if p < e.position_min {
+                Some((p, e.position_min))
+            } else if p > e.position_max {
+                Some((p, e.position_max))
+            } else if v.abs() > e.velocity_max {
+                Some((v, e.velocity_max))
+            } else if a.abs() > e.acceleration_max {
+                Some((a, e.acceleration_max))
+            } else if jump.abs() > e.velocity_max * self.period_s * periods {
+                Some((jump, e.velocity_max * self.period_s * periods))
+            } else {
+                None
+            };
+            if let Some((value, bound)) = bad {
+                let trip = Trip {
+                    limit: Limit::Setpoint,
+                    axis: i,
+                    value,
+                    bound,
+                    cycle: self.cycle,
+                };
+                self.abort_goal(trip);
+                return Err(trip);
+            }
+            next.pos[i] = p;
+            next.vel[i] = v;
+            next.acc[i] = a;
+        }
+        self.stream = Some(Stream {
+            last: next,
+            at: self.cycle,
+        });
+        Ok(())
+    }
+
+    /// Serving: the running goal ends aborted by `trip`; a controlled stop from the
+    /// reference tracked last, then hold.
+    fn abort_goal(&mut self, trip: Trip) {
+        self.goal = Goal::Aborted(trip);
+        let stop = StopProfile::new(&self.last_reference, self.last_reference_t, &self.envelope);
+        self.stop = Some(stop);
+        self.supervisor
+            .stopping(Cause::GoalAborted(trip), self.cycle, self.now_s());
     }
 
     /// Serving: a controlled stop of the motion, then hold. Returns whether a goal was
@@ -583,12 +708,27 @@ impl<B: DriveBackend> Controller<B> {
     /// runs, the goal tolerance after its last waypoint (succeeded once every joint is
     /// inside; aborted if `goal_time_s` passes first). `plan`: (duration, time into it).
     fn check_goal(&mut self, reference: &Reference, plan: Option<(f64, f64)>) -> Result<(), Trip> {
-        let Some((duration, tp)) = plan else {
-            return Ok(());
-        };
         if self.goal != Goal::Running || self.stop.is_some() {
             return Ok(());
         }
+        // A stream: the path tolerance while it runs, and its deadline.
+        let (duration, tp) = match (self.stream, plan) {
+            (Some(stream), _) => {
+                let gap = self.cycle.saturating_sub(stream.at) as f64 * self.period_s;
+                if gap > self.setpoint_timeout_s {
+                    return Err(Trip {
+                        limit: Limit::SetpointTimeout,
+                        axis: 0,
+                        value: gap,
+                        bound: self.setpoint_timeout_s,
+                        cycle: self.cycle,
+                    });
+                }
+                (f64::INFINITY, 0.0)
+            }
+            (None, Some(p)) => p,
+            (None, None) => return Ok(()),
+        };
         let mut inside = true;
         for i in 0..self.axes {
             let e = reference.pos[i] - self.position[i];
@@ -713,7 +853,13 @@ impl<B: DriveBackend> Controller<B> {
             )
             .and_then(|()| self.check_goal(&reference, plan_t));
         if let Err(trip) = checked {
-            let goal_trip = matches!(trip.limit, Limit::PathTolerance | Limit::GoalTolerance);
+            let goal_trip = matches!(
+                trip.limit,
+                Limit::PathTolerance
+                    | Limit::GoalTolerance
+                    | Limit::SetpointTimeout
+                    | Limit::Setpoint
+            );
             if goal_trip {
                 self.goal = Goal::Aborted(trip);
             }
@@ -820,6 +966,7 @@ impl<B: DriveBackend> Controller<B> {
                     *start = self.cycle;
                 }
                 self.stop = None;
+                self.stream = None;
             }
         }
         record.state = self.supervisor.state();

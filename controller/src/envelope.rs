@@ -59,6 +59,11 @@ pub enum Limit {
     PathTolerance,
     /// A waypoint trajectory did not reach its goal tolerance within `goal_time_s`.
     GoalTolerance,
+    /// A setpoint stream's next setpoint did not come within `setpoint_timeout_s`.
+    SetpointTimeout,
+    /// A streamed setpoint outside the envelope, not finite, or too far from the
+    /// reference it continues (more than `velocity_max` over a period).
+    Setpoint,
     CommandSlew,
     NonFinitePosition,
     NonFiniteReference,
@@ -81,6 +86,8 @@ impl Limit {
             Self::Stall => "the command at its limit with the position still (s)",
             Self::PathTolerance => "path_tolerance",
             Self::GoalTolerance => "goal_tolerance (within goal_time_s)",
+            Self::SetpointTimeout => "setpoint_timeout_s (s since the last setpoint)",
+            Self::Setpoint => "a setpoint inside the envelope, continuing the reference",
             Self::CommandSlew => "command_slew_per_s",
             Self::NonFinitePosition => "a finite measured position",
             Self::NonFiniteReference => "a finite reference",

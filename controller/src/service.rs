@@ -58,14 +58,54 @@ pub struct Serving {
 pub struct CommandThread {
     quit: Arc<AtomicBool>,
     handle: Option<JoinHandle<()>>,
+    setpoints: Option<JoinHandle<()>>,
 }
 
 impl Drop for CommandThread {
     fn drop(&mut self) {
         self.quit.store(true, Ordering::Relaxed);
-        if let Some(h) = self.handle.take() {
+        for h in [self.handle.take(), self.setpoints.take()]
+            .into_iter()
+            .flatten()
+        {
             let _ = h.join();
         }
+    }
+}
+
+/// How often the setpoint thread looks for setpoints while the loop streams, and while
+/// it does not.
+const SETPOINT_POLL: Duration = Duration::from_micros(200);
+const SETPOINT_IDLE: Duration = Duration::from_millis(5);
+
+/// The setpoint thread: hands every setpoint that comes to the loop's queue.
+fn setpoint_thread(
+    config: IpcConfig,
+    mut queue: rtrb::Producer<hal::Setpoint>,
+    streaming: Arc<AtomicBool>,
+    quit: Arc<AtomicBool>,
+    opened: std::sync::mpsc::Sender<Result<(), IpcError>>,
+) {
+    let subscriber = match hal::ipc::setpoint::SetpointSubscriber::open(&config) {
+        Ok(s) => {
+            let _ = opened.send(Ok(()));
+            s
+        }
+        Err(e) => {
+            let _ = opened.send(Err(e));
+            return;
+        }
+    };
+    while !quit.load(Ordering::Relaxed) {
+        while let Ok(Some(sp)) = subscriber.try_next() {
+            // Full: the loop has stopped taking them; the newest are dropped.
+            let _ = queue.push(sp);
+        }
+        std::thread::sleep(if streaming.load(Ordering::Relaxed) {
+            SETPOINT_POLL
+        } else {
+            SETPOINT_IDLE
+        });
     }
 }
 
@@ -158,11 +198,18 @@ fn status_json(
     v.to_string()
 }
 
+/// The command thread's part of the [`CommandThreadEnd`].
+struct ThreadEnd {
+    inbox: rtrb::Producer<Command>,
+    outbox: rtrb::Consumer<Event>,
+    reference: rtrb::Consumer<LoopStatus>,
+}
+
 /// The thread's state between polls.
 struct Worker {
     server: CommandServer,
     params: ParamServer,
-    end: CommandThreadEnd,
+    end: ThreadEnd,
     tunable: Tunable,
     serving: Serving,
     next_id: u64,
@@ -280,6 +327,21 @@ impl Worker {
                         }
                     }
                 }
+                GoalRequest::STREAM => {
+                    if request.payload().axes as usize != limits.axes {
+                        refuse(&format!(
+                            "the stream gives {} joints, this controller has {}",
+                            request.payload().axes,
+                            limits.axes
+                        ));
+                        continue;
+                    }
+                    if self.end.inbox.push(Command::Stream { id, goal }).is_err() {
+                        refuse("the controller is busy: try again");
+                        continue;
+                    }
+                    self.open.insert(id, (request, goal));
+                }
                 GoalRequest::STOP => {
                     if self.end.inbox.push(Command::Halt { id }).is_err() {
                         refuse("the controller is busy: try again");
@@ -287,7 +349,9 @@ impl Worker {
                     }
                     self.open.insert(id, (request, goal));
                 }
-                k => refuse(&format!("kind = {k}: must be 1 (follow) or 2 (stop)")),
+                k => refuse(&format!(
+                    "kind = {k}: must be 1 (follow), 2 (stop) or 3 (stream)"
+                )),
             }
         }
         // A part-trajectory whose client went quiet is dropped.
@@ -455,6 +519,27 @@ impl CommandThread {
         let quit_flag = Arc::clone(&quit);
         let (opened_tx, opened_rx) = std::sync::mpsc::channel();
         let thread_config = config.clone();
+        let CommandThreadEnd {
+            inbox,
+            outbox,
+            reference,
+            setpoints,
+            streaming,
+        } = end;
+        let (sp_opened_tx, sp_opened_rx) = std::sync::mpsc::channel();
+        let (sp_config, sp_quit) = (config.clone(), Arc::clone(&quit));
+        let setpoints = std::thread::Builder::new()
+            .name("setpoints".into())
+            .spawn(move || setpoint_thread(sp_config, setpoints, streaming, sp_quit, sp_opened_tx))
+            .map_err(|e| IpcError::Service {
+                service: config.setpoint_service(),
+                reason: format!("cannot start the setpoint thread: {e}"),
+            })?;
+        let end = ThreadEnd {
+            inbox,
+            outbox,
+            reference,
+        };
         let handle = std::thread::Builder::new()
             .name("commands".into())
             .spawn(move || {
@@ -507,10 +592,17 @@ impl CommandThread {
                 reason: "the command thread ended at start".into(),
             })
         });
+        let sp_opened = sp_opened_rx.recv().unwrap_or_else(|_| {
+            Err(IpcError::Service {
+                service: config.setpoint_service(),
+                reason: "the setpoint thread ended at start".into(),
+            })
+        });
         let thread = Self {
             quit,
             handle: Some(handle),
+            setpoints: Some(setpoints),
         };
-        opened.map(|()| thread)
+        opened.and(sp_opened).map(|()| thread)
     }
 }

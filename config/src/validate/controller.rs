@@ -199,6 +199,10 @@ pub(super) fn controller(
             Some(g) => c.range("controller.goal_time_s", g, 0.0, true, 3600.0)?,
             None => 1.0,
         },
+        setpoint_timeout_s: match raw.setpoint_timeout_s {
+            Some(g) => c.range("controller.setpoint_timeout_s", g, period_s, true, 10.0)?,
+            None => (20.0 * period_s).min(1.0),
+        },
     })
 }
 

@@ -88,6 +88,25 @@ enum Command {
         #[arg(long)]
         no_wait: bool,
     },
+    /// Stream setpoints (a minimum-jerk move to --to in --duration-s, at --rate-hz) as a
+    /// planner computing its own would, then stop; with --stop-after-s the setpoints
+    /// stop coming early (the controller's setpoint timeout ends the stream).
+    Stream {
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_negative_numbers = true,
+            required = true
+        )]
+        to: Vec<f64>,
+        #[arg(long, default_value_t = 2.0)]
+        duration_s: f64,
+        #[arg(long, default_value_t = 1000.0)]
+        rate_hz: f64,
+        /// Stop sending after this many seconds and wait for the stream's end.
+        #[arg(long)]
+        stop_after_s: Option<f64>,
+    },
     /// A controlled stop of the motion; the controller then holds.
     Stop,
     /// The effective value of a preset key (e.g. controller.joint.0.mbar).
@@ -248,6 +267,129 @@ fn send_goal_with(
     }
 }
 
+/// `tdcctl stream`: a STREAM goal, its setpoints at `rate_hz`, then a stop.
+fn stream(
+    config: &IpcConfig,
+    goal: u64,
+    to: &[f64],
+    duration_s: f64,
+    rate_hz: f64,
+    stop_after_s: Option<f64>,
+    as_json: bool,
+) -> Result<u8, String> {
+    // Where the reference is now: the stream starts there.
+    let mut monitor = StateMonitor::open(config).map_err(|e| e.to_string())?;
+    let now = monitor
+        .latest(Duration::from_secs(2))
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| {
+            format!(
+                "no controller publishes its state on {}",
+                config.service_prefix
+            )
+        })?;
+    drop(monitor);
+    let axes = (now.axes as usize).min(hal::MAX_AXES);
+    if to.len() != axes {
+        return Err(format!(
+            "--to gives {} positions: the controller on {} has {axes} joints",
+            to.len(),
+            config.service_prefix
+        ));
+    }
+    let start: Vec<f64> = now.joint[..axes].iter().map(|j| j.reference).collect();
+    let client = CommandClient::open(config).map_err(|e| e.to_string())?;
+    if !client.server_present() {
+        return Err(format!(
+            "no controller serves goals on service prefix {} (is it running with --serve?)",
+            config.service_prefix
+        ));
+    }
+    let pending = client
+        .send(&GoalRequest::new(GoalRequest::STREAM, goal, axes))
+        .map_err(|e| e.to_string())?;
+    let first = pending
+        .next(Duration::from_secs(5))
+        .map_err(|e| e.to_string())?
+        .ok_or("the controller did not answer within 5 s (is it running?)")?;
+    print_goal(&first, as_json);
+    if first.result != GoalResponse::ACCEPTED {
+        return Ok(exit_code(&first));
+    }
+    let publisher =
+        hal::ipc::setpoint::SetpointPublisher::open(config).map_err(|e| e.to_string())?;
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let began = Instant::now();
+    let mut seq = 0u64;
+    loop {
+        let t = began.elapsed().as_secs_f64();
+        if stop_after_s.is_some_and(|s| t >= s) || t >= duration_s {
+            break;
+        }
+        // Minimum jerk: s(τ) = 10τ³ − 15τ⁴ + 6τ⁵.
+        let tau = (t / duration_s).clamp(0.0, 1.0);
+        let s = tau.powi(3) * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+        let ds = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / duration_s;
+        let dds = 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * tau * tau) / (duration_s * duration_s);
+        seq += 1;
+        let mut sp = hal::Setpoint {
+            seq,
+            goal,
+            axes: axes as u32,
+            ..hal::Setpoint::default()
+        };
+        for i in 0..axes {
+            let d = to[i] - start[i];
+            sp.pos[i] = start[i] + d * s;
+            sp.vel[i] = d * ds;
+            sp.acc[i] = d * dds;
+        }
+        publisher.publish(&sp).map_err(|e| e.to_string())?;
+        if let Some(r) = pending.next(Duration::ZERO).map_err(|e| e.to_string())? {
+            // The stream ended early (aborted, preempted).
+            print_goal(&r, as_json);
+            return Ok(exit_code(&r));
+        }
+        let next = began + period.mul_f64(seq as f64);
+        if let Some(wait) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+    }
+    if stop_after_s.is_none() {
+        // At the target, at rest: a stop ends the stream (preempted by it) and holds.
+        let stop = client
+            .send(&GoalRequest::new(GoalRequest::STOP, goal, 0))
+            .map_err(|e| e.to_string())?;
+        let r = pending
+            .next(Duration::from_secs(5))
+            .map_err(|e| e.to_string())?
+            .ok_or("the stream's end did not come within 5 s")?;
+        print_goal(&r, as_json);
+        if r.result != GoalResponse::PREEMPTED {
+            return Ok(exit_code(&r));
+        }
+        loop {
+            match stop
+                .next(Duration::from_secs(5))
+                .map_err(|e| e.to_string())?
+            {
+                Some(s) if s.is_final() => {
+                    print_goal(&s, as_json);
+                    return Ok(exit_code(&s));
+                }
+                Some(_) => {}
+                None => return Err("the stop did not end within 5 s".into()),
+            }
+        }
+    }
+    let r = pending
+        .next(Duration::from_secs(10))
+        .map_err(|e| e.to_string())?
+        .ok_or("the stream's end did not come within 10 s")?;
+    print_goal(&r, as_json);
+    Ok(exit_code(&r))
+}
+
 fn json(s: &StateSample, lost: u64) -> serde_json::Value {
     let joints: Vec<serde_json::Value> = s.joint[..(s.axes as usize).min(hal::MAX_AXES)]
         .iter()
@@ -378,6 +520,36 @@ fn run(cli: &Cli) -> Result<u8, String> {
                 }
             }
             Err(format!("{label}: no waypoints"))
+        }
+        Command::Stream {
+            to,
+            duration_s,
+            rate_hz,
+            stop_after_s,
+        } => {
+            if !(duration_s.is_finite() && *duration_s > 0.0 && *duration_s <= 3600.0) {
+                return Err(format!("--duration-s {duration_s}: must be in (0, 3600]"));
+            }
+            if !(rate_hz.is_finite() && *rate_hz >= 1.0 && *rate_hz <= 10_000.0) {
+                return Err(format!("--rate-hz {rate_hz}: must be in [1, 10000]"));
+            }
+            if let Some(t) = stop_after_s
+                && !(t.is_finite() && *t >= 0.0)
+            {
+                return Err(format!("--stop-after-s {t}: must be finite and >= 0"));
+            }
+            if to.iter().any(|x| !x.is_finite()) {
+                return Err(format!("--to {to:?}: every position must be finite"));
+            }
+            stream(
+                &config,
+                goal_id,
+                to,
+                *duration_s,
+                *rate_hz,
+                *stop_after_s,
+                cli.json,
+            )
         }
         Command::Stop => {
             let request = GoalRequest::new(GoalRequest::STOP, goal_id, 0);

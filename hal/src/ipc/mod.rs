@@ -55,6 +55,7 @@ mod controller_end;
 mod device_end;
 mod endpoint;
 pub mod estop;
+pub mod setpoint;
 pub mod stream;
 
 use std::time::Duration;

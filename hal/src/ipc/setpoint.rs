@@ -1,0 +1,148 @@
+//! Streamed setpoints: a publish-subscribe service `P/controller/setpoint` with one
+//! publisher (the planner streaming a STREAM goal's setpoints, see
+//! [`GoalRequest::STREAM`](crate::GoalRequest::STREAM)) and one subscriber (the
+//! controller's setpoint thread, which hands the newest to the loop through a lock-free
+//! queue: the loop itself never touches the service).
+//!
+//! A second planner streaming at once is refused (one publisher). The service keeps no
+//! history and overwrites the oldest setpoint of a slow subscriber: the newest wins.
+
+use core::fmt::Debug;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{PortFactory as _, ServiceName};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+use super::endpoint::{Domain, Service, side_node};
+use super::{IpcConfig, IpcError};
+use crate::backend::{ErrorKind, HalError};
+use crate::message::Setpoint;
+
+/// Setpoints the subscriber may fall behind before it loses the oldest.
+const BUFFER: usize = 16;
+
+struct Opened<P> {
+    port: P,
+    _service: PortFactory<Service, Setpoint, ()>,
+    _node: iceoryx2::node::Node<Service>,
+    _domain: Domain,
+}
+
+fn open<P>(
+    config: &IpcConfig,
+    node_name: &str,
+    make: impl FnOnce(&PortFactory<Service, Setpoint, ()>) -> Result<P, IpcError>,
+) -> Result<Opened<P>, IpcError> {
+    let name = config.setpoint_service();
+    let (node, domain) = side_node(config, node_name)?;
+    let service = node
+        .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
+            service: name.clone(),
+            reason: format!("{e:?}"),
+        })?)
+        .publish_subscribe::<Setpoint>()
+        .max_publishers(1)
+        .max_subscribers(1)
+        .history_size(0)
+        .subscriber_max_buffer_size(BUFFER)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            service: name.clone(),
+            reason: format!("{e:?}"),
+        })?;
+    let c = service.static_config();
+    if c.max_publishers() != 1 || c.max_subscribers() != 1 || c.history_size() != 0 {
+        return Err(IpcError::Incompatible {
+            service: name,
+            found: format!(
+                "max_publishers {}, max_subscribers {}, history_size {}",
+                c.max_publishers(),
+                c.max_subscribers(),
+                c.history_size()
+            ),
+        });
+    }
+    let port = make(&service)?;
+    Ok(Opened {
+        port,
+        _service: service,
+        _node: node,
+        _domain: domain,
+    })
+}
+
+/// The planner's end.
+pub struct SetpointPublisher {
+    opened: Opened<Publisher<Service, Setpoint, ()>>,
+}
+
+impl Debug for SetpointPublisher {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SetpointPublisher").finish_non_exhaustive()
+    }
+}
+
+impl SetpointPublisher {
+    /// Opens the setpoint service; refused while another planner streams.
+    pub fn open(config: &IpcConfig) -> Result<Self, IpcError> {
+        let (service, prefix) = (config.setpoint_service(), config.service_prefix.clone());
+        let opened = open(config, "tdc-planner", |f| {
+            f.publisher_builder().create().map_err(|_| IpcError::Taken {
+                service,
+                role: "setpoint publisher",
+                peer: "planner",
+                prefix,
+            })
+        })?;
+        Ok(Self { opened })
+    }
+
+    pub fn publish(&self, setpoint: &Setpoint) -> Result<(), HalError> {
+        self.opened
+            .port
+            .send_copy(*setpoint)
+            .map(|_| ())
+            .map_err(|_| HalError::new(ErrorKind::Transport, "cannot send a setpoint"))
+    }
+}
+
+/// The controller's end (its setpoint thread).
+pub struct SetpointSubscriber {
+    opened: Opened<Subscriber<Service, Setpoint, ()>>,
+}
+
+impl Debug for SetpointSubscriber {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SetpointSubscriber").finish_non_exhaustive()
+    }
+}
+
+impl SetpointSubscriber {
+    /// Subscribes; refused if another controller takes this prefix's setpoints.
+    pub fn open(config: &IpcConfig) -> Result<Self, IpcError> {
+        let (service, prefix) = (config.setpoint_service(), config.service_prefix.clone());
+        let opened = open(config, "tdc-setpoints", |f| {
+            f.subscriber_builder()
+                .create()
+                .map_err(|_| IpcError::Taken {
+                    service,
+                    role: "setpoint subscriber",
+                    peer: "controller",
+                    prefix,
+                })
+        })?;
+        Ok(Self { opened })
+    }
+
+    /// The next setpoint, if one has come.
+    pub fn try_next(&self) -> Result<Option<Setpoint>, HalError> {
+        self.opened
+            .port
+            .receive()
+            .map(|s| s.map(|s| *s.payload()))
+            .map_err(|_| HalError::new(ErrorKind::Transport, "cannot receive a setpoint"))
+    }
+}
