@@ -75,7 +75,8 @@ fn following_a_waypoint_plan_allocates_nothing() {
 fn a_serving_loop_taking_goals_allocates_nothing() {
     // The serving loop's side of the command queues: taking a plan built elsewhere,
     // installing it from the current reference (preempting the one running), handing
-    // back the old one and the goals' ends, a halt and its stop: no heap call.
+    // back the old one and the goals' ends, a gain set, a setpoint stream, a halt and
+    // its stop: no heap call.
     use controller::command::{self, Command};
     let p = preset("faraman-at2", &[]);
     let mut ctl = in_process(&p);
@@ -94,6 +95,9 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
     };
     // (The goals come once the loop runs: before its first cycle the supervisor is
     // still disabled and refuses them.)
+    let mut retuned = p.controller;
+    retuned.joint[1].k_d *= 1.2;
+    let note = controller::recorder::Note::new("controller.joint.1.natural_frequency_rad_s=12");
     let mut first = Some(plan(1.0, 0.02));
     let mut second = Some(plan(0.5, -0.01));
     let (n, ok) = count(|| {
@@ -118,15 +122,46 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
                     built_at: 300,
                 });
             }
-            if k == 2000 {
+            if k == 1000 {
+                // A gain set online.
+                let _ = end.inbox.push(Command::Retune {
+                    id: 5,
+                    params: retuned,
+                    note,
+                });
+            }
+            if k == 1500 {
+                let _ = end.inbox.push(Command::Stream { id: 4, goal: 44 });
+            }
+            if (1501..1890).contains(&k) {
+                // A setpoint every period, the waist creeping on at 10 mrad/s.
+                let mut sp = hal::Setpoint {
+                    seq: k - 1500,
+                    goal: 44,
+                    axes: 3,
+                    ..hal::Setpoint::default()
+                };
+                sp.pos[..3].copy_from_slice(&[
+                    -0.01 + 1e-5 * (k - 1500) as f64,
+                    std::f64::consts::FRAC_PI_4,
+                    std::f64::consts::PI,
+                ]);
+                sp.vel[0] = 0.01;
+                let _ = end.setpoints.push(sp);
+            }
+            if k == 1890 {
                 let _ = end.inbox.push(Command::Halt { id: 3 });
             }
             port.before(&mut ctl);
-            ok &= ctl.cycle(&NoClock).is_ok();
-            port.after(&ctl);
+            match ctl.cycle(&NoClock) {
+                Ok(rec) => port.after(&ctl, &rec, 0),
+                Err(_) => ok = false,
+            }
         }
         ok
     });
+    assert_eq!(port.setpoints_taken, 389, "every setpoint taken");
+    assert_eq!(port.setpoints_skipped, 0);
     assert!(ok);
     assert_eq!(n, 0, "{n} allocations in 3000 serving cycles");
     // And it did what it was asked, in order.
@@ -137,6 +172,7 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
             command::Event::Preempted { id, .. } => format!("preempted {id}"),
             command::Event::Succeeded { id, .. } => format!("succeeded {id}"),
             command::Event::Stopped { id, .. } => format!("stopped {id}"),
+            command::Event::Applied { id, .. } => format!("applied {id}"),
             command::Event::Done(_) => "done".into(),
             other => format!("{other:?}"),
         });
@@ -150,6 +186,9 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
             "accepted 2",
             "done",
             "succeeded 2",
+            "applied 5",
+            "accepted 4",
+            "preempted 4",
             "accepted 3",
             "stopped 3"
         ]

@@ -234,6 +234,7 @@ mod tests {
             joint: [g; MAX_AXES],
             envelope: [config::AxisEnvelope::OPEN; MAX_AXES],
             goal_time_s: 1.0,
+            setpoint_timeout_s: 0.02,
         }
     }
 
