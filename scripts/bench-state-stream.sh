@@ -5,6 +5,9 @@
 # binaries; prints compute and exchange p50/p99 and overruns of both.
 #
 # usage: scripts/bench-state-stream.sh [DURATION_S=20] [BIN_DIR=target/release]
+# PIN=1 pins as a deployment would: the controller's loop to CPU 1, plant-sim's to
+# CPU 0, the monitors (taskset) to CPU 1 beside the loop, which they cannot preempt
+# (SCHED_FIFO against their SCHED_OTHER), instead of letting the scheduler spread all.
 # Needs root (SCHED_FIFO, mlockall). The drive watchdog is off and the feedback
 # deadline 1 s, as in bench-exchange.sh: this VM's pauses would end a run otherwise.
 set -euo pipefail
@@ -14,21 +17,25 @@ bin=${2:-target/release}
 out=out/bench-state-stream
 mkdir -p "$out"
 pids=()
+pin_ctl=() pin_plant=() pin_mon=()
+if [ "${PIN:-0}" = 1 ]; then
+    pin_ctl=(--set runtime.cpu=1) pin_plant=(--set runtime.cpu=0) pin_mon=(taskset -c 1)
+fi
 trap 'kill -INT "${pids[@]}" 2>/dev/null || true' EXIT
 for monitors in 0 3; do
     prefix="bench-stream-$$-$monitors"
     RUST_LOG=info NO_COLOR=1 "$bin/plant-sim" --preset faraman-at2 --mode realtime \
-        --set runtime.watchdog_ms=0 --service-prefix "$prefix" 2> "$out/plant-$monitors.log" &
+        --set runtime.watchdog_ms=0 "${pin_plant[@]}" --service-prefix "$prefix" 2> "$out/plant-$monitors.log" &
     plant=$!
     pids=("$plant")
     "$bin/controller" --preset faraman-at2 --mode realtime --duration-s "$duration" \
-        --set runtime.watchdog_ms=0 --set runtime.feedback_deadline_ms=1000 \
+        --set runtime.watchdog_ms=0 --set runtime.feedback_deadline_ms=1000 "${pin_ctl[@]}" \
         --backend iceoryx2 --service-prefix "$prefix" \
         --summary-json "$out/monitors-$monitors.json" > /dev/null 2> "$out/controller-$monitors.log" &
     ctl=$!
     sleep 1
     for _ in $(seq "$monitors"); do
-        "$bin/tdcctl" --service-prefix "$prefix" --json watch --interval-ms "${MONITOR_INTERVAL_MS:-0}" --idle-s 3 \
+        "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" --json watch --interval-ms "${MONITOR_INTERVAL_MS:-0}" --idle-s 3 \
             > /dev/null 2>> "$out/monitors-$monitors.log" &
         pids+=("$!")
     done
