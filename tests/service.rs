@@ -586,3 +586,66 @@ fn streamed_setpoints_are_followed_and_a_stream_that_stops_coming_ends_in_a_cont
         "stopped between: {rest}"
     );
 }
+
+#[test]
+fn a_fault_ends_the_session_not_the_service_and_reset_then_enable_open_a_new_one() {
+    let s = serve("reset", "faraman-at2", &[]);
+    // A following-error bound no holding arm meets: the next cycle trips it, the
+    // controlled stop escalates, the session ends faulted.
+    let (code, out, err) = s.tdcctl(&["set", "controller.joint.1.following_error_max=1e-7"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let faulted = (0..100).find_map(|_| {
+        std::thread::sleep(Duration::from_millis(50));
+        let v = s.status();
+        (v["state"] == "faulted").then_some(v)
+    });
+    let faulted = faulted.expect("the controller reports faulted");
+    let latched = faulted["latched"].as_str().expect("latched cause");
+    assert!(latched.contains("following_error_max"), "{faulted}");
+    // Nothing moves without a session; enable wants the fault reset first.
+    let (code, _, err) = s.tdcctl(&["move", "--to", "0,0.8,3.14", "--duration-s", "1"]);
+    assert_eq!(code, Some(4), "{err}");
+    assert!(err.contains("runs no session"), "{err}");
+    let (code, _, err) = s.tdcctl(&["enable"]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("reset the latched fault first"), "{err}");
+    // Parameters are taken between sessions, and kept by the next one.
+    let (code, _, err) = s.tdcctl(&["set", "controller.joint.1.following_error_max=0.05"]);
+    assert_eq!(code, Some(0), "{err}");
+    let (code, out, err) = s.tdcctl(&["reset"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.starts_with("reset: disabled"), "{out}");
+    let (code, _, err) = s.tdcctl(&["reset"]);
+    assert_eq!(code, Some(1), "a second reset has nothing to reset");
+    assert!(err.contains("nothing to reset"), "{err}");
+    let (code, out, err) = s.tdcctl(&["enable"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.starts_with("enabled: a new session"), "{out}");
+    let enabled = (0..100).any(|_| {
+        std::thread::sleep(Duration::from_millis(50));
+        s.status()["state"] == "enabled"
+    });
+    assert!(enabled, "the new session runs");
+    let (code, out, err) = s.tdcctl(&["get", "controller.joint.1.following_error_max"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.starts_with("0.05 "), "{out}");
+    let (code, out, err) = s.tdcctl(&["move", "--to", "0,0.8,3.14", "--duration-s", "1"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert_eq!(result(&out).0, "succeeded", "{out}");
+    let text = s.finish_text();
+    let marks: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with('#'))
+        .filter_map(|l| l.split(": ").nth(1).or(Some(l)))
+        .collect();
+    assert!(text.contains("faulted -> disabled: reset"), "{marks:?}");
+    assert_eq!(
+        text.matches("disabled -> enabling: enable").count(),
+        2,
+        "two sessions: {marks:?}"
+    );
+    assert!(
+        text.contains("# set cycle=") && text.contains("(was 1e-7)"),
+        "{marks:?}"
+    );
+}

@@ -33,6 +33,10 @@ pub enum Command {
     /// Follow the setpoints streamed for the client's goal `goal` (preempting a running
     /// goal).
     Stream { id: u64, goal: u64 },
+    /// Clear a latched fault, between sessions.
+    Reset { id: u64 },
+    /// A new session with the drive, between sessions (after a reset).
+    Enable { id: u64 },
     /// Parameters set online, from the next cycle on; `note` goes to the recording.
     Retune {
         id: u64,
@@ -72,10 +76,21 @@ pub enum Event {
         id: u64,
         cycle: u64,
     },
-    /// Parameters in effect from this period on.
+    /// Parameters in effect from this period on (or a reset, an enable, done).
     Applied {
         id: u64,
         cycle: u64,
+    },
+    /// Refused or failed between sessions, with the reason (off the loop: it may
+    /// allocate).
+    Refusal {
+        id: u64,
+        why: String,
+    },
+    /// A goal open when its session ended (a fault): aborted, with the cause.
+    Ended {
+        id: u64,
+        why: String,
     },
     /// A plan the loop no longer uses: freed by the command thread.
     Done(Box<Plan>),
@@ -120,6 +135,8 @@ pub struct CommandPort {
     pub setpoints_taken: u64,
     pub setpoints_skipped: u64,
     last_setpoint_seq: u64,
+    /// The parameters set online last: a new session keeps them.
+    params: Option<config::ControllerParams>,
     /// The goal running, and the halt under way.
     goal: Option<u64>,
     halt: Option<u64>,
@@ -159,6 +176,7 @@ pub fn channel() -> (CommandPort, CommandThreadEnd) {
             setpoints_taken: 0,
             setpoints_skipped: 0,
             last_setpoint_seq: 0,
+            params: None,
             goal: None,
             halt: None,
             lost_events: 0,
@@ -258,12 +276,115 @@ impl CommandPort {
                 }
                 Err(why) => self.send(Event::Refused { id, why }),
             },
+            Command::Reset { id } | Command::Enable { id } => self.send(Event::Refused {
+                id,
+                why: NotNow::Commanding,
+            }),
             Command::Retune { id, params, note } => {
+                self.params = Some(params);
                 ctl.retune(&params);
-                self.note = Some(Note { cycle, ..note });
+                self.note = Some(Note {
+                    cycle,
+                    t_s: ctl.now_s(),
+                    ..note
+                });
                 self.send(Event::Applied { id, cycle });
             }
         }
+    }
+
+    /// Between sessions (a fault has ended one; no loop runs): reports the controller's
+    /// state, ends the goals still open with the cause, and takes one command (polled by
+    /// the caller). Returns the id of an enable to carry out: the caller opens a new
+    /// session and then calls [`session_started`](Self::session_started). Off the loop.
+    pub fn between<B: DriveBackend>(
+        &mut self,
+        ctl: &mut Controller<B>,
+        estop: bool,
+    ) -> Option<u64> {
+        let why = || match ctl.supervisor().latched() {
+            Some(c) => format!("the session ended: {c}"),
+            None => "the session ended".to_owned(),
+        };
+        for id in [self.goal.take(), self.halt.take()].into_iter().flatten() {
+            self.send(Event::Ended { id, why: why() });
+        }
+        self.streaming.store(false, Ordering::Relaxed);
+        let _ = self.reference.push(LoopStatus {
+            cycle: ctl.cycles(),
+            reference: ctl.last_reference(),
+            state: ctl.supervisor().state(),
+            latched: ctl.supervisor().latched().copied(),
+            overruns: 0,
+            wake_latency_ns: 0,
+            compute_ns: 0,
+            exchange_ns: 0,
+        });
+        let command = self.inbox.pop().ok()?;
+        let state = ctl.supervisor().state();
+        match command {
+            Command::Reset { id } if estop => self.send(Event::Refused {
+                id,
+                why: NotNow::EmergencyStop,
+            }),
+            Command::Reset { id } => match ctl.reset() {
+                Ok(()) => self.send(Event::Applied {
+                    id,
+                    cycle: ctl.cycles(),
+                }),
+                Err(_) => self.send(Event::Refused {
+                    id,
+                    why: NotNow::NotFaulted(state),
+                }),
+            },
+            Command::Enable { id } if state == State::Disabled => return Some(id),
+            Command::Enable { id } => self.send(Event::Refused {
+                id,
+                why: NotNow::NotDisabled(state),
+            }),
+            Command::Retune { id, params, note } => {
+                self.params = Some(params);
+                ctl.retune(&params);
+                self.note = Some(Note {
+                    cycle: ctl.cycles(),
+                    t_s: ctl.now_s(),
+                    ..note
+                });
+                self.send(Event::Applied {
+                    id,
+                    cycle: ctl.cycles(),
+                });
+            }
+            Command::Follow { id, plan, .. } => {
+                self.send(Event::Refused {
+                    id,
+                    why: NotNow::NotCommanding(state),
+                });
+                self.send(Event::Done(plan));
+            }
+            Command::Halt { id } | Command::Stream { id, .. } => self.send(Event::Refused {
+                id,
+                why: NotNow::NotCommanding(state),
+            }),
+        }
+        None
+    }
+
+    /// A new session runs (after an enable): the parameters set online carry over, and
+    /// the enable is answered.
+    pub fn session_started<B: DriveBackend>(&mut self, ctl: &mut Controller<B>, enable: u64) {
+        if let Some(p) = &self.params {
+            ctl.retune(p);
+        }
+        self.send(Event::Applied {
+            id: enable,
+            cycle: ctl.cycles(),
+        });
+    }
+
+    /// An enable that failed (the drive gone): answered with why.
+    pub fn session_failed(&mut self, enable: u64, why: String) {
+        self.send(Event::Refusal { id: enable, why });
     }
 
     /// The parameter change taken before this cycle, once: for the recording.

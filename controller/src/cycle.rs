@@ -288,6 +288,14 @@ pub enum NotNow {
     NotCommanding(State),
     /// Built from a reference too old (the command thread fell behind).
     Stale,
+    /// Reset or enable while a session runs.
+    Commanding,
+    /// Reset of a controller that is not faulted.
+    NotFaulted(State),
+    /// Enable of a controller that is not disabled (a latched fault: reset first).
+    NotDisabled(State),
+    /// The emergency stop latched for the process: only a restart clears it.
+    EmergencyStop,
 }
 
 impl core::fmt::Display for NotNow {
@@ -299,6 +307,25 @@ impl core::fmt::Display for NotNow {
             Self::Stale => f.write_str(
                 "the plan was built from a reference too old (the controller's command \
                  thread fell behind): send it again",
+            ),
+            Self::Commanding => f.write_str(
+                "the controller is enabled: reset and enable act after a fault has ended the \
+                 session",
+            ),
+            Self::NotFaulted(s) => write!(f, "the supervisor is {}: nothing to reset", s.name()),
+            Self::NotDisabled(s) => write!(
+                f,
+                "the supervisor is {}: enable needs it disabled{}",
+                s.name(),
+                if *s == State::Faulted {
+                    " (reset the latched fault first)"
+                } else {
+                    ""
+                }
+            ),
+            Self::EmergencyStop => f.write_str(
+                "the emergency stop has latched: restart the controller (and the drive) to \
+                 clear it",
             ),
         }
     }
@@ -775,7 +802,7 @@ impl<B: DriveBackend> Controller<B> {
     }
 
     /// The time of the current period, s.
-    fn now_s(&self) -> f64 {
+    pub fn now_s(&self) -> f64 {
         self.cycle as f64 * self.period_s
     }
 

@@ -404,28 +404,84 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             } else {
                 None
             };
-            #[cfg(feature = "iceoryx2")]
-            let observer = stream
-                .as_mut()
-                .map(|s| s as &mut dyn controller::runtime::Observer);
-            #[cfg(not(feature = "iceoryx2"))]
-            let observer = None;
-            #[cfg(feature = "iceoryx2")]
-            let commands = port.as_mut();
-            #[cfg(not(feature = "iceoryx2"))]
-            let commands = None;
-            let ending = runtime::run_observed(
-                &mut ctl,
-                cycles,
-                pacing,
-                sink.as_mut(),
-                observer,
-                commands,
-                &stop,
-                &loop_estop,
-                &mut timing,
-            );
-            let stop_error = ctl.stop().err();
+            let (ending, stop_error) = loop {
+                #[cfg(feature = "iceoryx2")]
+                let observer = stream
+                    .as_mut()
+                    .map(|s| s as &mut dyn controller::runtime::Observer);
+                #[cfg(not(feature = "iceoryx2"))]
+                let observer = None;
+                #[cfg(feature = "iceoryx2")]
+                let commands = port.as_mut();
+                #[cfg(not(feature = "iceoryx2"))]
+                let commands = None;
+                let ending = runtime::run_observed(
+                    &mut ctl,
+                    cycles,
+                    pacing,
+                    sink.as_mut(),
+                    observer,
+                    commands,
+                    &stop,
+                    &loop_estop,
+                    &mut timing,
+                );
+                let stop_error = ctl.stop().err();
+                #[cfg(feature = "iceoryx2")]
+                if let Some(port) = port.as_mut()
+                    && ctl.supervisor().state() == controller::supervisor::State::Faulted
+                {
+                    // Serving: a fault ended the session, the drive disabled. The service
+                    // stays up, faulted, answering status, until a reset and an enable
+                    // open a new session (or a stop ends the process).
+                    let mut enable = None;
+                    while enable.is_none() && !stop.load(Ordering::Relaxed) {
+                        enable = port.between(&mut ctl, loop_estop.load(Ordering::Relaxed));
+                        if let Some(s) = sink.as_mut() {
+                            if let Some(note) = port.take_note() {
+                                s.push_note(&note);
+                            }
+                            while let Some(t) = ctl.pop_transition() {
+                                s.push_transition(&t);
+                            }
+                        }
+                        std::thread::sleep(std::time::Duration::from_millis(2));
+                    }
+                    if let Some(id) = enable {
+                        // The ended session's ports go first: the new one opens the same.
+                        let ended = LoopResult {
+                            stats: *ctl.stats(),
+                            sink: None,
+                            timing: TimingStats::default(),
+                            ending,
+                            stop_error,
+                            supervisor: *ctl.supervisor(),
+                            goal: ctl.goal(),
+                        };
+                        drop(ctl);
+                        let next = open_backend(&preset, startup_timeout, &mut keep_waiting)
+                            .and_then(|b| Controller::connect(&preset, b).map_err(AppError::from));
+                        match next {
+                            Ok(c) => {
+                                ctl = c;
+                                tracing::info!(drive = %ctl.drive(), "session agreed (enabled)");
+                                ctl.serve();
+                                port.session_started(&mut ctl, id);
+                                continue;
+                            }
+                            Err(e) => {
+                                port.session_failed(id, e.to_string());
+                                return Ok(LoopResult {
+                                    sink,
+                                    timing,
+                                    ..ended
+                                });
+                            }
+                        }
+                    }
+                }
+                break (ending, stop_error);
+            };
             Ok(LoopResult {
                 stats: *ctl.stats(),
                 sink,

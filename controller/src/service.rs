@@ -217,15 +217,8 @@ struct Worker {
     open: HashMap<u64, (ActiveGoal, u64)>,
     /// (client, goal) → the parts of a trajectory so far.
     parts: HashMap<(String, u64), Parts>,
-    /// id → (the set request awaiting the loop, its `key=value`, the tunable it makes)
-    sets: HashMap<
-        u64,
-        (
-            hal::ipc::command::Active<ParamRequest>,
-            String,
-            Box<Tunable>,
-        ),
-    >,
+    /// id → (a set, reset or enable awaiting the loop, the text of its answer)
+    sets: HashMap<u64, (hal::ipc::command::Active<ParamRequest>, String)>,
     latest: Option<LoopStatus>,
 }
 
@@ -415,19 +408,29 @@ impl Worker {
                         continue;
                     }
                     // Taken now: the next set builds on it (the loop applies them in order).
-                    self.tunable = (*next).clone();
-                    self.sets.insert(id, (request, arg, next));
+                    self.tunable = *next;
+                    self.sets.insert(id, (request, arg));
+                }
+                ParamRequest::RESET | ParamRequest::ENABLE if quitting => {
+                    answer(ParamResponse::REFUSED, cycle, "the controller is stopping");
                 }
                 ParamRequest::RESET | ParamRequest::ENABLE => {
-                    let state = self.latest.map_or("starting", |l| l.state.name());
-                    answer(
-                        ParamResponse::REFUSED,
-                        cycle,
-                        &format!(
-                            "the supervisor is {state}: reset and enable act on a faulted or \
-                             disabled controller between sessions"
-                        ),
-                    );
+                    self.next_id += 1;
+                    let id = self.next_id;
+                    let (command, done) = if q.op == ParamRequest::RESET {
+                        (Command::Reset { id }, "reset: disabled")
+                    } else {
+                        (Command::Enable { id }, "enabled: a new session, holding")
+                    };
+                    if self.end.inbox.push(command).is_err() {
+                        answer(
+                            ParamResponse::REFUSED,
+                            cycle,
+                            "the controller is busy: try again",
+                        );
+                        continue;
+                    }
+                    self.sets.insert(id, (request, done.to_owned()));
                 }
                 op => answer(
                     ParamResponse::REFUSED,
@@ -447,16 +450,20 @@ impl Worker {
                     drop(plan);
                     continue;
                 }
-                Event::Applied { id, cycle } => {
-                    if let Some((request, arg, _)) = self.sets.remove(&id) {
-                        let q = request.payload();
-                        let _ = respond(
-                            &request,
-                            &ParamResponse::new(q.id, ParamResponse::OK, cycle, &arg),
-                        );
-                    }
+                Event::Refused { id, why } if self.sets.contains_key(&id) => {
+                    self.answer_param(id, ParamResponse::REFUSED, 0, &why.to_string());
                     continue;
                 }
+                Event::Refusal { id, why } if self.sets.contains_key(&id) => {
+                    self.answer_param(id, ParamResponse::REFUSED, 0, &why);
+                    continue;
+                }
+                Event::Applied { id, cycle } => {
+                    self.answer_param(id, ParamResponse::OK, cycle, "");
+                    continue;
+                }
+                Event::Refusal { id, why } => (id, GoalResponse::REFUSED, 0, why),
+                Event::Ended { id, why } => (id, GoalResponse::ABORTED, 0, why),
                 Event::Accepted { id, cycle } => (id, GoalResponse::ACCEPTED, cycle, String::new()),
                 Event::Refused { id, why } => (id, GoalResponse::REFUSED, 0, why.to_string()),
                 Event::Succeeded { id, cycle } => {
@@ -486,6 +493,15 @@ impl Worker {
         }
     }
 
+    /// Answers the parameter request `id` (its own text when `text` is empty).
+    fn answer_param(&mut self, id: u64, result: u32, cycle: u64, text: &str) {
+        if let Some((request, done)) = self.sets.remove(&id) {
+            let q = request.payload();
+            let text = if text.is_empty() { &done } else { text };
+            let _ = respond(&request, &ParamResponse::new(q.id, result, cycle, text));
+        }
+    }
+
     /// The loop has ended (a fault, Ctrl-C, the e-stop): every request still open
     /// learns it, none is left waiting.
     fn quit(&mut self) {
@@ -496,7 +512,7 @@ impl Worker {
                 &GoalResponse::new(goal, GoalResponse::ABORTED, 0, WHY),
             );
         }
-        for (_, (request, _, _)) in self.sets.drain() {
+        for (_, (request, _)) in self.sets.drain() {
             let q = request.payload();
             let _ = respond(
                 &request,

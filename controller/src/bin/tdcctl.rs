@@ -179,10 +179,21 @@ fn controller_joints(config: &IpcConfig) -> Result<Vec<String>, String> {
         .latest(Duration::from_secs(2))
         .map_err(|e| e.to_string())?
         .ok_or_else(|| {
-            format!(
-                "no controller publishes its state on service prefix {}",
-                config.service_prefix
-            )
+            let serving = ParamClient::open(config)
+                .ok()
+                .is_some_and(|c| c.server_present());
+            if serving {
+                format!(
+                    "the controller on service prefix {} runs no session (a fault ended it: \
+                     see `tdcctl status`, then `tdcctl reset` and `tdcctl enable`)",
+                    config.service_prefix
+                )
+            } else {
+                format!(
+                    "no controller publishes its state on service prefix {}",
+                    config.service_prefix
+                )
+            }
         })?;
     Ok(s.joint[..(s.axes as usize).min(hal::MAX_AXES)]
         .iter()
@@ -634,10 +645,35 @@ fn run(cli: &Cli) -> Result<u8, String> {
                     }
                     Ok(0)
                 }
-                None => Err(format!(
-                    "no controller published its state on service prefix {} within {timeout_s} s",
-                    cli.service_prefix
-                )),
+                // No session runs (a fault ended it): a serving controller still
+                // answers its status.
+                None => match ParamClient::open(&config)
+                    .ok()
+                    .filter(ParamClient::server_present)
+                    .map(|_| param(&config, ParamRequest::STATUS, ""))
+                {
+                    Some(Ok(r)) => {
+                        #[allow(clippy::print_stdout)]
+                        if cli.json {
+                            println!("{}", r.text());
+                        } else {
+                            let v: serde_json::Value =
+                                serde_json::from_str(r.text()).unwrap_or_default();
+                            println!(
+                                "{} (no session runs) at cycle {}: {}",
+                                v["state"].as_str().unwrap_or("?"),
+                                v["cycle"],
+                                v["latched"].as_str().unwrap_or("")
+                            );
+                        }
+                        Ok(0)
+                    }
+                    _ => Err(format!(
+                        "no controller published its state on service prefix {} within \
+                         {timeout_s} s",
+                        cli.service_prefix
+                    )),
+                },
             }
         }
         Command::Watch {
