@@ -509,7 +509,7 @@ fn a_gain_set_while_moving_holds_from_its_cycle_without_a_jump_and_a_bad_one_is_
     let step = |i: usize| (rows[i].1 - rows[i - 1].1).abs();
     let normal = (k - 200..k).map(step).fold(0.0, f64::max);
     let across = step(k).max(step(k + 1));
-    println!(
+    eprintln!(
         "command step across the set {across:.3e}, largest of the 200 cycles before {normal:.3e}"
     );
     assert!(normal > 0.0, "the shoulder's command moved before the set");
