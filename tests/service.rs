@@ -649,3 +649,40 @@ fn a_fault_ends_the_session_not_the_service_and_reset_then_enable_open_a_new_one
         "{marks:?}"
     );
 }
+
+#[test]
+fn a_trajectory_longer_than_one_message_arrives_in_parts_and_succeeds() {
+    let s = serve("parts", "faraman-at2", &[]);
+    // 40 waypoints (three messages of at most 16): the waist out and back over 4 s.
+    let mut csv = String::from("t_s,waist,shoulder,elbow\n");
+    for k in 1..=40 {
+        let t = 0.1 * k as f64;
+        let waist = 0.04 * (std::f64::consts::PI * t / 4.0).sin().powi(2);
+        csv += &format!("{t},{waist},0.7853981633974483,3.141592653589793\n");
+    }
+    let file = tmp("parts.csv");
+    std::fs::write(&file, csv).expect("file");
+    let (code, out, err) = s.tdcctl(&["trajectory", file.to_str().expect("path")]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.starts_with("accepted at cycle"), "{out}");
+    let (word, done) = result(&out);
+    assert_eq!(word, "succeeded", "{out}");
+    let accepted: u64 = out
+        .split("accepted at cycle ")
+        .nth(1)
+        .and_then(|c| c.split_whitespace().next())
+        .and_then(|c| c.parse().ok())
+        .expect("accepted cycle");
+    // It ran the whole 4 s (all 40 waypoints, not the first message's 1.6 s).
+    assert!(done - accepted >= 3990, "{accepted} .. {done}");
+    let rows = s.finish(0);
+    let peak = rows
+        .iter()
+        .filter(|r| r.0 >= accepted && r.0 <= done)
+        .map(|r| r.1)
+        .fold(0.0, f64::max);
+    assert!(
+        (peak - 0.04).abs() < 1e-3,
+        "the middle waypoints were followed: peak {peak}"
+    );
+}

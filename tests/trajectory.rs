@@ -205,3 +205,78 @@ fn a_disturbance_that_breaks_the_path_tolerance_aborts_with_a_controlled_stop() 
     );
     assert!(log.contains("lifecycle: deactivate"), "{log}");
 }
+
+/// A serving in-process controller, a few cycles in, streaming.
+fn streaming() -> controller::Controller<hal::InProcess<plant_sim::SimPlant>> {
+    let p = tdc_tests::preset("faraman-at2", &[]);
+    let mut ctl = tdc_tests::in_process(&p);
+    ctl.serve();
+    for _ in 0..5 {
+        ctl.cycle(&controller::NoClock).expect("holding");
+    }
+    assert_eq!(ctl.stream(), Ok(false), "nothing was running");
+    ctl
+}
+
+fn setpoint_at(ctl: &controller::Controller<hal::InProcess<plant_sim::SimPlant>>) -> hal::Setpoint {
+    let r = ctl.last_reference();
+    hal::Setpoint {
+        seq: 1,
+        goal: 7,
+        axes: 3,
+        pos: r.pos,
+        ..hal::Setpoint::default()
+    }
+}
+
+#[test]
+fn a_setpoint_is_the_next_reference_and_a_bad_one_aborts_the_stream_into_a_controlled_stop() {
+    use controller::envelope::Limit;
+    // A good one: the next cycle tracks it exactly.
+    let mut ctl = streaming();
+    let mut sp = setpoint_at(&ctl);
+    sp.pos[0] += 1e-4;
+    sp.vel[0] = 0.1;
+    assert_eq!(ctl.setpoint(&sp), Ok(()));
+    let rec = ctl.cycle(&controller::NoClock).expect("cycle");
+    assert_eq!(rec.reference[0], sp.pos[0]);
+    // Bad ones: each refused naming its axis, the stream aborted, a controlled stop.
+    for (what, axis, edit) in [
+        (
+            "a jump",
+            0,
+            (|s: &mut hal::Setpoint| s.pos[0] += 0.01) as fn(&mut hal::Setpoint),
+        ),
+        ("too fast", 1, |s| s.vel[1] = 10.0),
+        ("not finite", 2, |s| s.acc[2] = f64::NAN),
+        ("past the soft limit", 2, |s| s.pos[2] = 100.0),
+    ] {
+        let mut ctl = streaming();
+        let mut sp = setpoint_at(&ctl);
+        edit(&mut sp);
+        let trip = ctl.setpoint(&sp).expect_err(what);
+        assert_eq!((trip.limit, trip.axis), (Limit::Setpoint, axis), "{what}");
+        assert!(
+            matches!(ctl.goal(), controller::cycle::Goal::Aborted(t) if t.limit == Limit::Setpoint),
+            "{what}"
+        );
+        assert!(!ctl.streaming(), "{what}: no further setpoint is taken");
+        let rec = ctl.cycle(&controller::NoClock).expect("the stop runs");
+        assert_eq!(rec.state, controller::supervisor::State::Stopping, "{what}");
+    }
+    // None for longer than the timeout (20 periods): aborted the same way.
+    let mut ctl = streaming();
+    let mut k = 0;
+    let trip = loop {
+        k += 1;
+        ctl.cycle(&controller::NoClock).expect("cycle");
+        if let controller::cycle::Goal::Aborted(t) = ctl.goal() {
+            break t;
+        }
+        assert!(k < 100, "no timeout");
+    };
+    assert_eq!(trip.limit, Limit::SetpointTimeout);
+    // The stream's first cycle holds (gap 0); the cycle 21 periods on is the first
+    // whose gap, 0.021 s, passes the 0.02 s timeout.
+    assert_eq!(k, 22, "21 periods after the stream began without a setpoint");
+}
