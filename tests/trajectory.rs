@@ -278,5 +278,8 @@ fn a_setpoint_is_the_next_reference_and_a_bad_one_aborts_the_stream_into_a_contr
     assert_eq!(trip.limit, Limit::SetpointTimeout);
     // The stream's first cycle holds (gap 0); the cycle 21 periods on is the first
     // whose gap, 0.021 s, passes the 0.02 s timeout.
-    assert_eq!(k, 22, "21 periods after the stream began without a setpoint");
+    assert_eq!(
+        k, 22,
+        "21 periods after the stream began without a setpoint"
+    );
 }

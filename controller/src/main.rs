@@ -139,6 +139,7 @@ struct LoopResult {
     stop_error: Option<hal::HalError>,
     supervisor: controller::supervisor::Supervisor,
     goal: controller::cycle::Goal,
+    service: Option<serde_json::Value>,
 }
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
@@ -404,6 +405,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             } else {
                 None
             };
+            let mut sessions = 1u64;
             let (ending, stop_error) = loop {
                 #[cfg(feature = "iceoryx2")]
                 let observer = stream
@@ -457,6 +459,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                             stop_error,
                             supervisor: *ctl.supervisor(),
                             goal: ctl.goal(),
+                            service: None,
                         };
                         drop(ctl);
                         let next = open_backend(&preset, startup_timeout, &mut keep_waiting)
@@ -466,6 +469,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                                 ctl = c;
                                 tracing::info!(drive = %ctl.drive(), "session agreed (enabled)");
                                 ctl.serve();
+                                sessions += 1;
                                 port.session_started(&mut ctl, id);
                                 continue;
                             }
@@ -482,6 +486,27 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 }
                 break (ending, stop_error);
             };
+            let mut service = serde_json::Map::new();
+            #[cfg(feature = "iceoryx2")]
+            if let Some(s) = &stream {
+                let (dropped, failed) = s.losses();
+                service.insert(
+                    "state_stream".into(),
+                    serde_json::json!({"samples": s.published(), "dropped": dropped,
+                        "send_failed": failed}),
+                );
+            }
+            #[cfg(feature = "iceoryx2")]
+            if let Some(p) = &port {
+                service.insert("sessions".into(), sessions.into());
+                service.insert(
+                    "commands".into(),
+                    serde_json::json!({"lost_events": p.lost_events,
+                        "setpoints_taken": p.setpoints_taken,
+                        "setpoints_skipped": p.setpoints_skipped}),
+                );
+            }
+            let _ = sessions;
             Ok(LoopResult {
                 stats: *ctl.stats(),
                 sink,
@@ -490,6 +515,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 stop_error,
                 supervisor: *ctl.supervisor(),
                 goal: ctl.goal(),
+                service: (!service.is_empty()).then_some(serde_json::Value::Object(service)),
             })
         })
         .map_err(|e| AppError::Startup(format!("cannot start the control thread: {e}")))?;
@@ -517,6 +543,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             stop_error,
             supervisor,
             goal,
+            service,
         }) => {
             if let Some(e) = stop_error {
                 tracing::warn!("disabling command failed: {e}");
@@ -542,6 +569,14 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             }
             let mut summary = Summary::new(&preset, backend_name, &stats);
             summary.supervisor = Some(SupervisorSummary::of(&supervisor, &preset));
+            summary.service = service;
+            if let Some(v) = summary.service.as_ref()
+                && (v["state_stream"]["dropped"].as_u64().unwrap_or(0) > 0
+                    || v["state_stream"]["send_failed"].as_u64().unwrap_or(0) > 0
+                    || v["commands"]["lost_events"].as_u64().unwrap_or(0) > 0)
+            {
+                tracing::warn!(service = %v, "the service lost samples or events");
+            }
             if let Some((path, waypoints)) = &waypoints_for_summary {
                 summary.trajectory = Some(controller::report::TrajectorySummary::of(
                     &path.display().to_string(),

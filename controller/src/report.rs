@@ -72,6 +72,10 @@ pub struct Summary {
     /// The waypoint trajectory followed (`--trajectory`), and its result.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub trajectory: Option<TrajectorySummary>,
+    /// Over iceoryx2: the state stream's samples and losses; serving: the sessions, the
+    /// command queue's lost events, the setpoints taken and skipped.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub service: Option<serde_json::Value>,
 }
 
 /// A waypoint trajectory's result.
@@ -220,6 +224,7 @@ impl Summary {
             timing: None,
             supervisor: None,
             trajectory: None,
+            service: None,
         }
     }
 

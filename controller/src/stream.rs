@@ -101,6 +101,11 @@ impl StateStream {
         opened.map(|()| stream)
     }
 
+    /// Samples handed to the publisher thread.
+    pub fn published(&self) -> u64 {
+        self.seq
+    }
+
     /// Samples dropped because the queue to the publisher was full, and sends that
     /// failed.
     pub fn losses(&self) -> (u64, u64) {
