@@ -258,6 +258,21 @@ fn a_served_arm_follows_a_trajectory_preempts_without_a_jump_and_refuses_what_le
     let status = s.status();
     assert_eq!(status["state"], "enabled", "{status}");
     assert_eq!(status["joints"][2]["name"], "elbow");
+    // The drive's own bits, from the cycle's answer.
+    assert_eq!(status["faults"], "none", "{status}");
+    let drive = status["status"].as_str().unwrap_or("").to_lowercase();
+    assert!(drive.contains("enabled"), "{status}");
+    // A serving controller's status: its preset, digest and uptime.
+    assert_eq!(status["preset"], "faraman-at2", "{status}");
+    assert_eq!(
+        status["digest"].as_str().map(str::len),
+        Some(16),
+        "{status}"
+    );
+    assert!(
+        status["uptime_s"].as_f64().is_some_and(|u| u > 0.0),
+        "{status}"
+    );
     // A trajectory file, times from now, about the arm's home (0, π/4, π).
     let file = tmp("served.csv");
     std::fs::write(

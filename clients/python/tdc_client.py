@@ -116,6 +116,8 @@ class StateSample(ctypes.Structure):
         ("t_s", ctypes.c_double),
         ("state", ctypes.c_uint32),  # index into STATE_NAMES
         ("axes", ctypes.c_uint32),  # joints in use
+        ("faults", ctypes.c_uint32),  # the drive's fault bits in the cycle's answer
+        ("status", ctypes.c_uint32),  # the drive's status bits
         ("wake_latency_ns", ctypes.c_int64),
         ("compute_ns", ctypes.c_uint64),
         ("exchange_ns", ctypes.c_uint64),
@@ -126,7 +128,7 @@ class StateSample(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         """The iceoryx2 type name: the Rust `#[type_name]`, with the layout version."""
-        return "tdc::StateSample.v1"
+        return "tdc::StateSample.v2"
 
     def state_name(self) -> str:
         return STATE_NAMES[self.state] if self.state < len(STATE_NAMES) else "?"
@@ -141,6 +143,8 @@ class StateSample(ctypes.Structure):
             "t_s": self.t_s,
             "state": self.state_name(),
             "axes": self.axes,
+            "faults": self.faults,
+            "status": self.status,
             "wake_latency_ns": self.wake_latency_ns,
             "compute_ns": self.compute_ns,
             "exchange_ns": self.exchange_ns,
@@ -232,7 +236,7 @@ class GoalResponse(ctypes.Structure):
 # u64/f64 aligned to 8). A mismatch would make iceoryx2 refuse the services.
 _LAYOUT = {
     JointState: (7 * 8 + NAME_BYTES, 8),  # 72
-    StateSample: (2 * 8 + 8 + 2 * 4 + 4 * 8 + MAX_AXES * 72, 8),  # 496
+    StateSample: (2 * 8 + 8 + 4 * 4 + 4 * 8 + MAX_AXES * 72, 8),  # 504
     WireWaypoint: (8 + 2 * 4 + 3 * MAX_AXES * 8, 8),  # 160
     GoalRequest: (2 * 4 + 8 + 2 * 4 + GOAL_WAYPOINTS * 160, 8),  # 2584
     GoalResponse: (8 + 2 * 4 + 8 + REASON_BYTES, 8),  # 224

@@ -67,6 +67,10 @@ pub struct CycleRecord {
     pub timing: CycleTiming,
     /// The supervisor's state at the end of the cycle.
     pub state: State,
+    /// The drive's fault and status bits in the cycle's answer (`hal::Faults`,
+    /// `hal::Status`; zero when none came).
+    pub faults: u32,
+    pub status: u32,
 }
 
 /// Why a run stopped early. `Copy`: made on the real-time path.
@@ -959,6 +963,8 @@ impl<B: DriveBackend> Controller<B> {
                 ..CycleTiming::default()
             },
             state: self.supervisor.state(),
+            faults: 0,
+            status: 0,
         };
         self.stats.add(t, &reference.vel, &out, self.axes);
         let fb = match self.backend.exchange(&cmd) {
@@ -977,6 +983,8 @@ impl<B: DriveBackend> Controller<B> {
         };
         let mut record = record;
         record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
+        record.faults = fb.fault;
+        record.status = fb.status;
         // A fault names the cycle whose command it answers, as the record does.
         let answered = self.take_feedback(&fb, t);
         self.cycle += 1;

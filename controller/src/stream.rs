@@ -131,6 +131,8 @@ impl Observer for StateStream {
             t_s: r.t_s,
             state: r.state.code(),
             axes: self.axes as u32,
+            faults: r.faults,
+            status: r.status,
             wake_latency_ns: r.timing.wake_latency_ns,
             compute_ns: r.timing.compute_ns,
             exchange_ns: r.timing.exchange_ns,

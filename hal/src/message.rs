@@ -215,11 +215,12 @@ pub struct JointState {
 
 /// What the controller publishes every cycle on `P/controller/state` for monitors
 /// (`tdcctl watch`, a Foxglove bridge, a Python client): lossy, the loop never waits.
-/// Layout version: the type name `tdc::StateSample.v1`.
+/// Layout version: the type name `tdc::StateSample.v2` (v2 added `faults` and
+/// `status`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
-#[cfg_attr(feature = "iceoryx2", type_name("tdc::StateSample.v1"))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::StateSample.v2"))]
 pub struct StateSample {
     /// 1, 2, 3… per published sample: a monitor counts what it missed from the gaps.
     pub seq: u64,
@@ -229,6 +230,10 @@ pub struct StateSample {
     /// The supervisor's state: 0 disabled, 1 enabling, 2 enabled, 3 stopping, 4 faulted.
     pub state: u32,
     pub axes: u32,
+    /// The drive's fault bits ([`Faults`]) and status bits ([`Status`]) in the cycle's
+    /// answer.
+    pub faults: u32,
+    pub status: u32,
     /// Wake-up latency, compute and exchange of the cycle, ns (zero in lockstep).
     pub wake_latency_ns: i64,
     pub compute_ns: u64,
@@ -259,6 +264,8 @@ impl Default for StateSample {
             t_s: 0.0,
             state: 0,
             axes: 0,
+            faults: 0,
+            status: 0,
             wake_latency_ns: 0,
             compute_ns: 0,
             exchange_ns: 0,

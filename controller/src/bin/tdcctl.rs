@@ -414,6 +414,8 @@ fn json(s: &StateSample, lost: u64) -> serde_json::Value {
         .collect();
     serde_json::json!({
         "seq": s.seq, "cycle": s.cycle, "t_s": s.t_s, "state": s.state_name(),
+        "faults": hal::Faults::from_bits_retain(s.faults).to_string(),
+        "status": hal::Status::from_bits_retain(s.status).to_string(),
         "overruns": s.overruns, "wake_latency_ns": s.wake_latency_ns,
         "compute_ns": s.compute_ns, "exchange_ns": s.exchange_ns,
         "lost": lost, "joints": joints
