@@ -536,7 +536,12 @@ fn a_gain_set_while_moving_holds_from_its_cycle_without_a_jump_and_a_bad_one_is_
 
 #[test]
 fn streamed_setpoints_are_followed_and_a_stream_that_stops_coming_ends_in_a_controlled_stop() {
-    let s = serve("stream", "faraman-at2", &[]);
+    // A timeout past this VM's pauses of an unpinned 1 kHz client (the default is 20 ms).
+    let s = serve(
+        "stream",
+        "faraman-at2",
+        &["controller.setpoint_timeout_s=0.25"],
+    );
     let home = "0.7853981633974483,3.141592653589793";
     // A planner streaming at 1 kHz: the waist to 0.05 rad in 1 s, then a stop.
     let (code, out, err) = s.tdcctl(&[
@@ -596,15 +601,23 @@ fn streamed_setpoints_are_followed_and_a_stream_that_stops_coming_ends_in_a_cont
             .iter()
             .all(|r| (r.1 - rest).abs() < 1e-9)
     );
+    // Held on at the last setpoint's velocity (toward 0) until the timeout, then braked:
+    // at rest past where the abort found it, not far.
     assert!(
-        rows[k].1 > 0.0 && rest > 0.0 && rest < 0.05,
-        "stopped between: {rest}"
+        rest < rows[k].1 && rest > -0.01,
+        "at the abort {}, at rest {rest}",
+        rows[k].1
     );
 }
 
 #[test]
 fn a_fault_ends_the_session_not_the_service_and_reset_then_enable_open_a_new_one() {
     let s = serve("reset", "faraman-at2", &[]);
+    // TDCGE: the shoulder, holding the arm's weight, has a gradient estimate.
+    let eps = s.status()["joints"][1]["eps_hat"]
+        .as_f64()
+        .expect("eps_hat");
+    assert!(eps != 0.0, "TDCGE's estimate on the shoulder");
     // A following-error bound no holding arm meets: the next cycle trips it, the
     // controlled stop escalates, the session ends faulted.
     let (code, out, err) = s.tdcctl(&["set", "controller.joint.1.following_error_max=1e-7"]);
@@ -627,6 +640,8 @@ fn a_fault_ends_the_session_not_the_service_and_reset_then_enable_open_a_new_one
     // Parameters are taken between sessions, and kept by the next one.
     let (code, _, err) = s.tdcctl(&["set", "controller.joint.1.following_error_max=0.05"]);
     assert_eq!(code, Some(0), "{err}");
+    let (code, _, err) = s.tdcctl(&["set", "controller.law=tdc"]);
+    assert_eq!(code, Some(0), "{err}");
     let (code, out, err) = s.tdcctl(&["reset"]);
     assert_eq!(code, Some(0), "{err}");
     assert!(out.starts_with("reset: disabled"), "{out}");
@@ -641,6 +656,12 @@ fn a_fault_ends_the_session_not_the_service_and_reset_then_enable_open_a_new_one
         s.status()["state"] == "enabled"
     });
     assert!(enabled, "the new session runs");
+    // The new session's loop runs TDC: no gradient estimate on any joint.
+    let joints = s.status()["joints"].clone();
+    let eps: Vec<f64> = (0..3)
+        .map(|i| joints[i]["eps_hat"].as_f64().expect("eps"))
+        .collect();
+    assert_eq!(eps, [0.0; 3], "the law set between sessions runs");
     let (code, out, err) = s.tdcctl(&["get", "controller.joint.1.following_error_max"]);
     assert_eq!(code, Some(0), "{err}");
     assert!(out.starts_with("0.05 "), "{out}");
@@ -699,5 +720,30 @@ fn a_trajectory_longer_than_one_message_arrives_in_parts_and_succeeds() {
     assert!(
         (peak - 0.04).abs() < 1e-3,
         "the middle waypoints were followed: peak {peak}"
+    );
+}
+
+#[test]
+fn after_the_emergency_stop_a_serving_controller_refuses_reset_and_enable() {
+    let s = serve("estop", "faraman-at2", &[]);
+    let (code, _, err) = s.tdcctl(&["estop"]);
+    assert_eq!(code, Some(0), "{err}");
+    let faulted = (0..100).any(|_| {
+        std::thread::sleep(Duration::from_millis(50));
+        s.status()["state"] == "faulted"
+    });
+    assert!(faulted, "the e-stop ends the session");
+    for what in ["reset", "enable"] {
+        let (code, _, err) = s.tdcctl(&[what]);
+        assert_eq!(code, Some(1), "{what}: {err}");
+        assert!(err.contains("emergency stop has latched"), "{what}: {err}");
+    }
+    // Ctrl-C then ends the process with the session's ending: the e-stop's fault.
+    s.ctl.signal(bins::SIGINT);
+    let (status, _, log) = s.ctl.finish();
+    assert_eq!(status.code(), Some(2), "{log}");
+    assert_eq!(
+        shm_files(&IpcConfig::new(&s.prefix).file_prefix()),
+        Vec::<String>::new()
     );
 }

@@ -235,8 +235,9 @@ fn a_setpoint_is_the_next_reference_and_a_bad_one_aborts_the_stream_into_a_contr
     // A good one: the next cycle tracks it exactly.
     let mut ctl = streaming();
     let mut sp = setpoint_at(&ctl);
-    sp.pos[0] += 1e-4;
-    sp.vel[0] = 0.1;
+    // From rest: within a period's speed (0.44 mrad) and acceleration (1.65 mrad/s).
+    sp.pos[0] += 1e-6;
+    sp.vel[0] = 1e-3;
     assert_eq!(ctl.setpoint(&sp), Ok(()));
     let rec = ctl.cycle(&controller::NoClock).expect("cycle");
     assert_eq!(rec.reference[0], sp.pos[0]);
@@ -248,6 +249,7 @@ fn a_setpoint_is_the_next_reference_and_a_bad_one_aborts_the_stream_into_a_contr
             (|s: &mut hal::Setpoint| s.pos[0] += 0.01) as fn(&mut hal::Setpoint),
         ),
         ("too fast", 1, |s| s.vel[1] = 10.0),
+        ("a velocity step", 0, |s| s.vel[0] = 0.01),
         ("not finite", 2, |s| s.acc[2] = f64::NAN),
         ("past the soft limit", 2, |s| s.pos[2] = 100.0),
     ] {

@@ -90,6 +90,10 @@ impl Tunable {
             ["controller", "law"] => Some(format!("\"{}\"", law_name(c.law))),
             ["controller", "goal_time_s"] => Some(number(c.goal_time_s)),
             ["controller", "setpoint_timeout_s"] => Some(number(c.setpoint_timeout_s)),
+            ["controller", "lowpass_cutoff_rad_s"] => Some(match c.lowpass_cutoff_rad_s {
+                Some(l) => number(l),
+                None => "none (no low-pass)".to_owned(),
+            }),
             ["controller", "joint", n, field] => {
                 let i: usize = n
                     .parse()

@@ -211,6 +211,11 @@ impl CommandPort {
         let mut newest = None;
         while let Ok(sp) = self.setpoints.pop() {
             if streaming && Some(sp.goal) == self.stream_goal {
+                if sp.seq <= self.last_setpoint_seq {
+                    // Out of order: an older setpoint than one taken.
+                    self.setpoints_skipped += 1;
+                    continue;
+                }
                 if newest.is_some() || sp.seq > self.last_setpoint_seq + 1 {
                     self.setpoints_skipped += 1;
                 }
@@ -231,7 +236,10 @@ impl CommandPort {
     fn take<B: DriveBackend>(&mut self, ctl: &mut Controller<B>, command: Command) {
         let cycle = ctl.cycles();
         match command {
-            Command::Follow { id, plan, built_at } if cycle.saturating_sub(built_at) > STALE => {
+            // (A plan built in an earlier session, from where that one ended, is stale too.)
+            Command::Follow { id, plan, built_at }
+                if cycle.saturating_sub(built_at) > STALE || built_at > cycle =>
+            {
                 self.send(Event::Refused {
                     id,
                     why: NotNow::Stale,
@@ -323,10 +331,23 @@ impl CommandPort {
         let command = self.inbox.pop().ok()?;
         let state = ctl.supervisor().state();
         match command {
-            Command::Reset { id } if estop => self.send(Event::Refused {
-                id,
-                why: NotNow::EmergencyStop,
-            }),
+            Command::Reset { id } | Command::Enable { id } if estop => {
+                self.send(Event::Refused {
+                    id,
+                    why: NotNow::EmergencyStop,
+                });
+            }
+            Command::Reset { id }
+                if matches!(
+                    ctl.supervisor().latched(),
+                    Some(crate::supervisor::Cause::RecordingFailed)
+                ) =>
+            {
+                self.send(Event::Refused {
+                    id,
+                    why: NotNow::RecordingFailed,
+                });
+            }
             Command::Reset { id } => match ctl.reset() {
                 Ok(()) => self.send(Event::Applied {
                     id,

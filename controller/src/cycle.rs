@@ -300,6 +300,8 @@ pub enum NotNow {
     NotDisabled(State),
     /// The emergency stop latched for the process: only a restart clears it.
     EmergencyStop,
+    /// The recording failed: nothing may run unrecorded that was meant to be.
+    RecordingFailed,
 }
 
 impl core::fmt::Display for NotNow {
@@ -326,6 +328,10 @@ impl core::fmt::Display for NotNow {
                 } else {
                     ""
                 }
+            ),
+            Self::RecordingFailed => f.write_str(
+                "the recording failed (disk full, an I/O error): restart the controller with a \
+                 recording it can write",
             ),
             Self::EmergencyStop => f.write_str(
                 "the emergency stop has latched: restart the controller (and the drive) to \
@@ -645,6 +651,17 @@ impl<B: DriveBackend> Controller<B> {
         Ok(preempted)
     }
 
+    /// A new session of a serving controller goes on counting periods from `cycle`
+    /// (the last session's end), so that its records, recordings and plans keep one
+    /// time line. Before the first cycle.
+    pub fn resume_at(&mut self, cycle: u64) {
+        if self.seq == 0 {
+            self.cycle = cycle;
+            self.measured_at = cycle;
+            self.last_reference_t = cycle as f64 * self.period_s - self.period_s;
+        }
+    }
+
     /// Whether a setpoint stream runs (setpoints are taken).
     pub fn streaming(&self) -> bool {
         self.stream.is_some() && self.stop.is_none() && self.goal == Goal::Running
@@ -666,18 +683,27 @@ impl<B: DriveBackend> Controller<B> {
             let e = self.envelope.axis(i);
             let (p, v, a) = (sp.pos[i], sp.vel[i], sp.acc[i]);
             let jump = p - predicted.pos[i];
+            let dv = v - predicted.vel[i];
+            let span = self.period_s * periods;
+            // Where it would come to rest, braking at the envelope's rate (as the
+            // envelope checks every reference).
+            let rest = p + v * v.abs() / (2.0 * e.acceleration_max);
             let bad = if !(p.is_finite() && v.is_finite() && a.is_finite()) {
                 Some((f64::NAN, 0.0))
-            } else if p < e.position_min {
-                Some((p, e.position_min))
-            } else if p > e.position_max {
-                Some((p, e.position_max))
+            } else if sp.axes as usize != self.axes {
+                Some((f64::from(sp.axes), self.axes as f64))
+            } else if p.min(rest) < e.position_min {
+                Some((p.min(rest), e.position_min))
+            } else if p.max(rest) > e.position_max {
+                Some((p.max(rest), e.position_max))
             } else if v.abs() > e.velocity_max {
                 Some((v, e.velocity_max))
             } else if a.abs() > e.acceleration_max {
                 Some((a, e.acceleration_max))
-            } else if jump.abs() > e.velocity_max * self.period_s * periods {
-                Some((jump, e.velocity_max * self.period_s * periods))
+            } else if jump.abs() > e.velocity_max * span {
+                Some((jump, e.velocity_max * span))
+            } else if dv.abs() > e.acceleration_max * span * (1.0 + 1e-9) {
+                Some((dv, e.acceleration_max * span))
             } else {
                 None
             };
@@ -884,13 +910,26 @@ impl<B: DriveBackend> Controller<B> {
             )
             .and_then(|()| self.check_goal(&reference, plan_t));
         if let Err(trip) = checked {
-            let goal_trip = matches!(
-                trip.limit,
-                Limit::PathTolerance
-                    | Limit::GoalTolerance
-                    | Limit::SetpointTimeout
-                    | Limit::Setpoint
-            );
+            // A stream's reference is the client's: where it (or its hold between
+            // setpoints) breaks the reference's bounds, the stream is aborted, not the
+            // session faulted. The controlled stop starts from the last reference, which
+            // was inside them.
+            let streamed = self.stream.is_some()
+                && matches!(
+                    trip.limit,
+                    Limit::ReferencePositionMin
+                        | Limit::ReferencePositionMax
+                        | Limit::Velocity
+                        | Limit::Acceleration
+                );
+            let goal_trip = streamed
+                || matches!(
+                    trip.limit,
+                    Limit::PathTolerance
+                        | Limit::GoalTolerance
+                        | Limit::SetpointTimeout
+                        | Limit::Setpoint
+                );
             if goal_trip {
                 self.goal = Goal::Aborted(trip);
             }

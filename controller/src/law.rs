@@ -111,6 +111,13 @@ impl TdcLaw {
     /// than the error terms they scale. Allocation-free.
     pub fn retune(&mut self, params: &ControllerParams) {
         let fresh = Self::new(params, self.axes, self.limit);
+        if fresh.kind != self.kind {
+            // The integral enters TDCSA's and TDCGE's sliding variable, not TDC's: a law
+            // switched to starts it afresh rather than with what TDC let accumulate.
+            for s in &mut self.state {
+                s.integral = 0.0;
+            }
+        }
         self.kind = fresh.kind;
         self.lowpass = fresh.lowpass;
         self.gains = fresh.gains;
@@ -436,5 +443,37 @@ mod tests {
             without > 10.0 * with,
             "differencing across the gap should kick: {without}"
         );
+    }
+
+    #[test]
+    fn a_retune_keeps_the_state_and_its_gains_act_from_the_next_step() {
+        let p = params(LawKind::Tdc, 0.0);
+        let (mut a, mut b) = (
+            TdcLaw::new(&p, 1, [100.0; MAX_AXES]),
+            TdcLaw::new(&p, 1, [100.0; MAX_AXES]),
+        );
+        let mut r = Reference::default();
+        let mut x = [0.0; MAX_AXES];
+        for k in 0..50 {
+            r.pos[0] = 0.01 * (k as f64 * 0.01).sin();
+            x[0] = 0.9 * r.pos[0];
+            assert_eq!(a.step(&r, &x), b.step(&r, &x));
+        }
+        let mut stiffer = p;
+        stiffer.joint[0].k_p *= 4.0;
+        b.retune(&stiffer);
+        r.pos[0] += 1e-4;
+        let (ua, ub) = (a.step(&r, &x), b.step(&r, &x));
+        // The same delay line and last command (the estimate of H is equal) ...
+        assert_eq!(ua.tde[0], ub.tde[0]);
+        // ... and the new gain's term, M̄·ΔK_P·e, is all that differs.
+        let expected = p.joint[0].mbar * 3.0 * p.joint[0].k_p * ua.error[0];
+        assert!(
+            ((ub.command[0] - ua.command[0]) - expected).abs() < 1e-12,
+            "{} vs {} (expected a difference of {expected})",
+            ub.command[0],
+            ua.command[0]
+        );
+        assert!(expected.abs() > 1e-9, "the test's error is not zero");
     }
 }

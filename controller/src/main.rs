@@ -405,6 +405,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             } else {
                 None
             };
+            #[cfg_attr(not(feature = "iceoryx2"), allow(unused_mut, unused_variables))]
             let mut sessions = 1u64;
             let (ending, stop_error) = loop {
                 #[cfg(feature = "iceoryx2")]
@@ -451,6 +452,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                     }
                     if let Some(id) = enable {
                         // The ended session's ports go first: the new one opens the same.
+                        let ended_at = ctl.cycles();
                         let ended = LoopResult {
                             stats: *ctl.stats(),
                             sink: None,
@@ -468,6 +470,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                             Ok(c) => {
                                 ctl = c;
                                 tracing::info!(drive = %ctl.drive(), "session agreed (enabled)");
+                                ctl.resume_at(ended_at);
                                 ctl.serve();
                                 sessions += 1;
                                 port.session_started(&mut ctl, id);
@@ -506,7 +509,6 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                         "setpoints_skipped": p.setpoints_skipped}),
                 );
             }
-            let _ = sessions;
             Ok(LoopResult {
                 stats: *ctl.stats(),
                 sink,

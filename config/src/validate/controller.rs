@@ -200,7 +200,7 @@ pub(super) fn controller(
             None => 1.0,
         },
         setpoint_timeout_s: match raw.setpoint_timeout_s {
-            Some(g) => c.range("controller.setpoint_timeout_s", g, period_s, true, 10.0)?,
+            Some(g) => c.range("controller.setpoint_timeout_s", g, period_s, true, 1.0)?,
             None => (20.0 * period_s).min(1.0),
         },
     })

@@ -125,6 +125,12 @@ enum Command {
 
 /// One request to the parameter service and its answer (within 5 s).
 fn param(config: &IpcConfig, op: u32, arg: &str) -> Result<ParamResponse, String> {
+    // An enable waits for the drive's handshake (up to its start-up timeout).
+    let wait = if op == ParamRequest::ENABLE {
+        Duration::from_secs(60)
+    } else {
+        Duration::from_secs(5)
+    };
     if arg.len() > hal::message::ARG_BYTES {
         return Err(format!(
             "{arg:?}: {} bytes, at most {}",
@@ -143,9 +149,14 @@ fn param(config: &IpcConfig, op: u32, arg: &str) -> Result<ParamResponse, String
         .send(&ParamRequest::new(op, u64::from(std::process::id()), arg))
         .map_err(|e| e.to_string())?;
     pending
-        .next(Duration::from_secs(5))
+        .next(wait)
         .map_err(|e| e.to_string())?
-        .ok_or_else(|| "the controller did not answer within 5 s (is it running?)".into())
+        .ok_or_else(|| {
+            format!(
+                "the controller did not answer within {} s (is it running?)",
+                wait.as_secs()
+            )
+        })
 }
 
 /// Prints a parameter answer; 0 if taken, 1 if refused.
@@ -316,6 +327,9 @@ fn stream(
             config.service_prefix
         ));
     }
+    // Open before the stream begins: its timeout runs from the acceptance.
+    let publisher =
+        hal::ipc::setpoint::SetpointPublisher::open(config).map_err(|e| e.to_string())?;
     let pending = client
         .send(&GoalRequest::new(GoalRequest::STREAM, goal, axes))
         .map_err(|e| e.to_string())?;
@@ -327,8 +341,6 @@ fn stream(
     if first.result != GoalResponse::ACCEPTED {
         return Ok(exit_code(&first));
     }
-    let publisher =
-        hal::ipc::setpoint::SetpointPublisher::open(config).map_err(|e| e.to_string())?;
     let period = Duration::from_secs_f64(1.0 / rate_hz);
     let began = Instant::now();
     let mut seq = 0u64;
@@ -368,13 +380,30 @@ fn stream(
     }
     if stop_after_s.is_none() {
         // At the target, at rest: a stop ends the stream (preempted by it) and holds.
+        // The target is streamed on until the stop has taken over, so that the stream's
+        // timeout cannot end it first.
         let stop = client
             .send(&GoalRequest::new(GoalRequest::STOP, goal, 0))
             .map_err(|e| e.to_string())?;
-        let r = pending
-            .next(Duration::from_secs(5))
-            .map_err(|e| e.to_string())?
-            .ok_or("the stream's end did not come within 5 s")?;
+        let mut last = hal::Setpoint {
+            goal,
+            axes: axes as u32,
+            ..hal::Setpoint::default()
+        };
+        last.pos[..axes].copy_from_slice(to);
+        let until = Instant::now() + Duration::from_secs(5);
+        let r = loop {
+            if let Some(r) = pending.next(Duration::ZERO).map_err(|e| e.to_string())? {
+                break r;
+            }
+            if Instant::now() >= until {
+                return Err("the stream's end did not come within 5 s".into());
+            }
+            seq += 1;
+            last.seq = seq;
+            publisher.publish(&last).map_err(|e| e.to_string())?;
+            std::thread::sleep(period);
+        };
         print_goal(&r, as_json);
         if r.result != GoalResponse::PREEMPTED {
             return Ok(exit_code(&r));
