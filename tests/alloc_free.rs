@@ -134,7 +134,7 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
                 let _ = end.inbox.push(Command::Stream { id: 4, goal: 44 });
             }
             if (1501..1890).contains(&k) {
-                // A setpoint every period, the waist creeping on at 10 mrad/s.
+                // A setpoint every period, the waist creeping on at 1 mrad/s.
                 let mut sp = hal::Setpoint {
                     seq: k - 1500,
                     goal: 44,
@@ -142,11 +142,11 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
                     ..hal::Setpoint::default()
                 };
                 sp.pos[..3].copy_from_slice(&[
-                    -0.01 + 1e-5 * (k - 1500) as f64,
+                    -0.01 + 1e-6 * (k - 1500) as f64,
                     std::f64::consts::FRAC_PI_4,
                     std::f64::consts::PI,
                 ]);
-                sp.vel[0] = 0.01;
+                sp.vel[0] = 1e-3;
                 let _ = end.setpoints.push(sp);
             }
             if k == 1890 {

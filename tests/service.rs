@@ -613,10 +613,17 @@ fn streamed_setpoints_are_followed_and_a_stream_that_stops_coming_ends_in_a_cont
 #[test]
 fn a_fault_ends_the_session_not_the_service_and_reset_then_enable_open_a_new_one() {
     let s = serve("reset", "faraman-at2", &[]);
-    // TDCGE: the shoulder, holding the arm's weight, has a gradient estimate.
-    let eps = s.status()["joints"][1]["eps_hat"]
-        .as_f64()
-        .expect("eps_hat");
+    // TDCGE: the shoulder, holding the arm's weight, has a gradient estimate (once the
+    // loop has run a while: it starts from zero).
+    let eps = (0..100).find_map(|_| {
+        let v = s.status();
+        if v["cycle"].as_u64().unwrap_or(0) > 300 {
+            return v["joints"][1]["eps_hat"].as_f64();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        None
+    });
+    let eps = eps.expect("the loop ran 300 cycles");
     assert!(eps != 0.0, "TDCGE's estimate on the shoulder");
     // A following-error bound no holding arm meets: the next cycle trips it, the
     // controlled stop escalates, the session ends faulted.
