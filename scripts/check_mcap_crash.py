@@ -37,7 +37,7 @@ import tempfile
 import time
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Chunk, Footer, Message
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 TOPIC = "/tdc/cycle"
@@ -116,6 +116,7 @@ def read_mcap(path: str):
     record in the file."""
     size = os.path.getsize(path)
     messages, chunks, channels, span_ns = [], 0, {}, 0
+    metadata, attachments = {}, {}
     end_of_whole = 0  # file offset after the last whole record
     with open(path, "rb") as f:
         records = StreamReader(f, emit_chunks=True, validate_crcs=True).records
@@ -133,6 +134,10 @@ def read_mcap(path: str):
                 break
             if isinstance(record, Footer):
                 raise Failure(f"{path}: has a footer: the run ended before the kill")
+            if isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+            if isinstance(record, Attachment):
+                attachments[record.name] = record
             inner = [record]
             if isinstance(record, Chunk):
                 chunks += 1
@@ -154,6 +159,8 @@ def read_mcap(path: str):
                         if event.get("to") not in STATES:
                             raise Failure(f"{path}: a transition to an unknown state: {event}")
                         continue
+                    if channel is not None and channel.topic == "/tdc/parameters":
+                        continue
                     if channel is None or channel.topic != TOPIC or channel.message_encoding != "json":
                         raise Failure(f"{path}: message on channel {r.channel_id}, not a JSON {TOPIC}")
                     try:
@@ -161,7 +168,7 @@ def read_mcap(path: str):
                     except ValueError as e:
                         raise Failure(f"{path}: message {len(messages) + 1} is not JSON: {e}")
             end_of_whole = f.tell()
-    return messages, chunks, span_ns / 1e9, size - end_of_whole
+    return messages, chunks, span_ns / 1e9, size - end_of_whole, metadata, attachments
 
 
 def read_csv(path: str):
@@ -218,11 +225,21 @@ def check_recent(path: str, last_t_s: float, killed_after: float) -> float:
 def check_mcap(controller: str, work: str, run_s: float):
     path = os.path.join(work, "killed.mcap")
     killed_after = record_and_kill(controller, path, run_s)
-    messages, chunks, span, tail = read_mcap(path)
+    messages, chunks, span, tail, metadata, attachments = read_mcap(path)
     check_order(path, [(m.get("seq"), t) for t, m in messages])
+    # Log times on the epoch: the wall clock at t = 0 plus t_s, one offset for all.
+    epoch = messages[0][0] - round(messages[0][1]["t_s"] * 1e9)
+    if epoch < 1_577_836_800 * 10**9:  # 2020-01-01
+        raise Failure(f"{path}: log times start at {epoch} ns: not on the epoch")
     for t, m in messages:
-        if round(m["t_s"] * 1e9) != t:
-            raise Failure(f"{path}: seq {m['seq']}: log_time {t} ns is not t_s {m['t_s']} s")
+        if epoch + round(m["t_s"] * 1e9) != t:
+            raise Failure(f"{path}: seq {m['seq']}: log_time {t} ns is not the epoch {epoch} + t_s {m['t_s']} s")
+    tdc = metadata.get("tdc")
+    if not tdc or not tdc.get("commit") or tdc.get("preset") != "pendulum" or len(tdc.get("digest", "")) != 16:
+        raise Failure(f"{path}: no tdc metadata record with commit, preset and digest: {metadata}")
+    preset = attachments.get("preset.toml")
+    if preset is None or b"[controller]" not in preset.data:
+        raise Failure(f"{path}: no preset.toml attachment holding the preset: {list(attachments)}")
     last = messages[-1][1]["t_s"]
     lost = check_recent(path, last, killed_after)
     print(

@@ -205,6 +205,7 @@ fn realtime_loop_with_recorder_allocates_nothing_on_its_thread() {
     let layout = RecLayout {
         axis_names: vec!["joint1".into()],
         timing: true,
+        ..RecLayout::default()
     };
     let (mut sink, recorder) =
         Recorder::start(&path, layout, 1 << 12, Overflow::DropAndCount).expect("recorder");

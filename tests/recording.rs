@@ -60,6 +60,7 @@ fn run(
     let layout = Layout {
         axis_names: vec!["joint1".into()],
         timing: matches!(pacing, Pacing::Realtime { .. }),
+        ..Layout::default()
     };
     let (mut sink, recorder) = Recorder::start(path, layout, capacity, overflow).expect("recorder");
     let stop = AtomicBool::new(false);
@@ -548,4 +549,70 @@ mod envelope {
             "{err}"
         );
     }
+}
+
+#[test]
+fn an_mcap_file_of_the_controller_carries_epoch_times_its_metadata_and_its_preset() {
+    let path = tmp("meta.mcap");
+    let out = tdc_tests::bins::controller()
+        .args(["--duration-s", "2", "--set", "controller.joint.0.mbar=0.5"])
+        .arg("--record")
+        .arg(&path)
+        .output()
+        .expect("controller");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&path).expect("mcap");
+    // Metadata and attachment: records outside the chunks.
+    let (mut meta, mut preset, mut compressed) = (None, None, Vec::new());
+    for record in mcap::read::LinearReader::new(&bytes).expect("MCAP") {
+        match record.expect("a record") {
+            mcap::records::Record::Metadata(m) if m.name == "tdc" => meta = Some(m.metadata),
+            mcap::records::Record::Attachment { header, data, .. } => {
+                assert_eq!(header.media_type, "application/toml");
+                preset = Some(String::from_utf8(data.into_owned()).expect("UTF-8"));
+            }
+            mcap::records::Record::Chunk { header, .. } => compressed.push(header.compression),
+            _ => {}
+        }
+    }
+    let meta = meta.expect("a tdc metadata record");
+    assert_eq!(meta["preset"], "pendulum");
+    // The command line's overrides, its own flags (--duration-s) among them.
+    assert_eq!(
+        meta["overrides"],
+        "controller.duration_s=2.0 controller.joint.0.mbar=0.5"
+    );
+    assert_eq!(meta["law"], "tdcge");
+    assert!(meta["commit"].len() >= 7, "{meta:?}");
+    assert_eq!(meta["digest"].len(), 16);
+    // The attachment is the effective preset: it loads, with the override in it.
+    let preset = preset.expect("preset.toml attached");
+    let source = config::Source {
+        label: "preset.toml".into(),
+        text: preset,
+    };
+    let loaded = config::load(&source, &[]).expect("the attached preset loads");
+    assert_eq!(loaded.controller.joint[0].mbar, 0.5);
+    assert!(
+        !compressed.is_empty() && compressed.iter().all(|c| c == "zstd"),
+        "{compressed:?}"
+    );
+    // Log times on the epoch: one offset (the wall clock at t = 0) for every message.
+    let mut offsets = std::collections::BTreeSet::new();
+    for msg in mcap::MessageStream::new(&bytes).expect("MCAP") {
+        let msg = msg.expect("a message");
+        if msg.channel.topic != "/tdc/cycle" {
+            continue;
+        }
+        let v: serde_json::Value = serde_json::from_slice(&msg.data).expect("JSON");
+        let t_ns = (v["t_s"].as_f64().expect("t_s") * 1e9).round() as u64;
+        offsets.insert(msg.log_time - t_ns);
+    }
+    assert_eq!(offsets.len(), 1, "one epoch offset");
+    let epoch = *offsets.first().expect("messages");
+    assert!(epoch > 1_577_836_800_000_000_000, "after 2020: {epoch}");
 }

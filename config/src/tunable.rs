@@ -47,6 +47,11 @@ impl Tunable {
         &self.preset
     }
 
+    /// The overrides in effect: the command line's, then every online set.
+    pub fn overrides(&self) -> &[String] {
+        &self.overrides
+    }
+
     /// Online sets taken so far.
     pub fn sets(&self) -> u64 {
         self.sets

@@ -29,7 +29,7 @@ use app::child::PlantChild;
 
 /// Runs the TDC control service on a preset (default: the embedded 1-DOF arm).
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("TDC_COMMIT"), ")"), about)]
 struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
@@ -69,6 +69,10 @@ struct Cli {
     /// there goes to its safe output at once, latched) and exit.
     #[arg(long)]
     estop: bool,
+    /// Write an embedded preset's TOML to stdout (to edit and pass with --config) and
+    /// exit.
+    #[arg(long, value_name = "NAME", value_parser = clap::builder::PossibleValuesParser::new(config::EMBEDDED.map(|(n, _)| n)))]
+    print_preset: Option<String>,
     /// How long to wait for the drive to come up and answer the handshake (iceoryx2).
     #[arg(
         long,
@@ -143,6 +147,18 @@ struct LoopResult {
 }
 
 fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
+    if let Some(name) = &cli.print_preset {
+        let text = config::EMBEDDED
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, t)| *t)
+            .unwrap_or_default();
+        use std::io::Write as _;
+        std::io::stdout()
+            .write_all(text.as_bytes())
+            .map_err(|e| AppError::Startup(format!("--print-preset: cannot write: {e}")))?;
+        return Ok(EndingKind::Completed);
+    }
     let tunable = load(cli)?;
     let preset = *tunable.preset();
     if cli.estop {
@@ -246,6 +262,9 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
         })?),
         None => None,
     };
+    // The wall clock at the loop's t = 0, for the MCAP log times.
+    let epoch_ns = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let loop_epoch = Arc::clone(&epoch_ns);
     let (sink, recorder) = match &cli.record {
         Some(path) => {
             let file = RecordFile::create(path).map_err(|e| {
@@ -260,11 +279,37 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                     summary_path.display()
                 )));
             }
+            let mut metadata = std::collections::BTreeMap::new();
+            for (k, v) in [
+                ("version", env!("CARGO_PKG_VERSION").to_owned()),
+                ("commit", env!("TDC_COMMIT").to_owned()),
+                ("preset", preset.name().to_owned()),
+                ("source", tunable.label().to_owned()),
+                ("digest", tunable.digest()),
+                ("overrides", tunable.overrides().join(" ")),
+                ("law", preset.controller.law.name().to_owned()),
+                (
+                    "mode",
+                    if realtime { "realtime" } else { "lockstep" }.to_owned(),
+                ),
+                ("backend", backend_name.to_owned()),
+                ("period_s", format!("{:?}", preset.controller.period_s)),
+                (
+                    "kernel",
+                    std::fs::read_to_string("/proc/sys/kernel/osrelease")
+                        .map_or_else(|_| "unknown".to_owned(), |s| s.trim().to_owned()),
+                ),
+            ] {
+                metadata.insert(k.to_owned(), v);
+            }
             let layout = Layout {
                 axis_names: (0..preset.axes())
                     .map(|i| preset.drive.axis[i].name().to_owned())
                     .collect(),
                 timing: realtime,
+                epoch_ns: Arc::clone(&epoch_ns),
+                metadata,
+                preset_toml: Some(tunable.text()),
             };
             let overflow = if realtime {
                 Overflow::DropAndCount
@@ -407,6 +452,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             };
             #[cfg_attr(not(feature = "iceoryx2"), allow(unused_mut, unused_variables))]
             let mut sessions = 1u64;
+            loop_epoch.store(controller::recorder::realtime_ns(), Ordering::Release);
             let (ending, stop_error) = loop {
                 #[cfg(feature = "iceoryx2")]
                 let observer = stream
@@ -783,13 +829,30 @@ fn raise_estop(preset: &Preset) -> Result<EndingKind, AppError> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
+    // RUST_LOG filters (default `info`); TDC_LOG_FORMAT=json writes one JSON object a
+    // line; colour only on a terminal, and never with NO_COLOR set.
+    let builder = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
-        .with_writer(std::io::stderr)
-        .init();
+        .with_writer(std::io::stderr);
+    match std::env::var("TDC_LOG_FORMAT").as_deref() {
+        Ok("json") => builder.json().init(),
+        Ok("text") | Err(std::env::VarError::NotPresent) => {
+            use std::io::IsTerminal as _;
+            let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
+            builder.with_ansi(colour).init();
+        }
+        Ok(other) => {
+            eprintln!("error: TDC_LOG_FORMAT={other:?}: must be \"text\" or \"json\"");
+            return ExitCode::from(2);
+        }
+        Err(e) => {
+            eprintln!("error: TDC_LOG_FORMAT: {e}");
+            return ExitCode::from(2);
+        }
+    }
     let cli = Cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);

@@ -155,12 +155,21 @@ impl RecordSink {
     }
 }
 
-/// Column layout of a recording.
-#[derive(Debug, Clone)]
+/// Column layout of a recording, and what an MCAP file says of its run.
+#[derive(Debug, Clone, Default)]
 pub struct Layout {
     pub axis_names: Vec<String>,
     /// Write the timing columns (real-time runs).
     pub timing: bool,
+    /// MCAP: the wall clock (CLOCK_REALTIME, ns since the epoch) at the run's t = 0, set
+    /// by the loop's thread just before its first cycle (zero: the recording's start);
+    /// log times are this plus the run's own time (`t_s` stays in every payload).
+    pub epoch_ns: Arc<AtomicU64>,
+    /// MCAP: the `tdc` metadata record (version, commit, preset, digest, overrides,
+    /// law, mode, backend, kernel).
+    pub metadata: std::collections::BTreeMap<String, String>,
+    /// MCAP: the effective preset, attached as `preset.toml`.
+    pub preset_toml: Option<String>,
 }
 
 /// The writer thread's result.
@@ -400,6 +409,12 @@ struct Mcap {
     /// Parameters set online.
     params: u16,
     param_seq: u32,
+    /// Added to every log time: the wall clock at t = 0, read once the first record comes
+    /// (the loop sets it before its first cycle).
+    epoch: Arc<AtomicU64>,
+    epoch_ns: Option<u64>,
+    /// The wall clock when the file was made: the epoch when the loop set none.
+    created_ns: u64,
     /// Time of the last cycle written, ns (an event after it is logged then).
     last_ns: u64,
     axis_names: Vec<String>,
@@ -418,7 +433,7 @@ impl Mcap {
 
     fn new(out: BufWriter<File>, layout: &Layout) -> std::io::Result<Self> {
         let mut writer = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(MCAP_CHUNK_BYTES))
             .profile("")
             .create(out)
@@ -497,11 +512,36 @@ impl Mcap {
                 &std::collections::BTreeMap::new(),
             )
             .map_err(mcap_err)?;
+        // What the run was, before its first message: a reader of a file cut short (a
+        // killed run) finds them too.
+        let created_ns = realtime_ns();
+        if !layout.metadata.is_empty() {
+            writer
+                .write_metadata(&mcap::records::Metadata {
+                    name: "tdc".into(),
+                    metadata: layout.metadata.clone(),
+                })
+                .map_err(mcap_err)?;
+        }
+        if let Some(toml) = &layout.preset_toml {
+            writer
+                .attach(&mcap::Attachment {
+                    log_time: created_ns,
+                    create_time: created_ns,
+                    name: "preset.toml".into(),
+                    media_type: "application/toml".into(),
+                    data: std::borrow::Cow::Owned(toml.clone().into_bytes()),
+                })
+                .map_err(mcap_err)?;
+        }
         Ok(Self {
             writer,
             channel,
             events,
             params,
+            epoch: Arc::clone(&layout.epoch_ns),
+            epoch_ns: None,
+            created_ns,
             param_seq: 0,
             event_seq: 0,
             last_ns: 0,
@@ -510,6 +550,25 @@ impl Mcap {
             buf: Vec::with_capacity(1024),
         })
     }
+}
+
+impl Mcap {
+    fn epoch(&mut self) -> u64 {
+        let (epoch, created) = (&self.epoch, self.created_ns);
+        *self
+            .epoch_ns
+            .get_or_insert_with(|| match epoch.load(Ordering::Acquire) {
+                0 => created,
+                e => e,
+            })
+    }
+}
+
+/// CLOCK_REALTIME, ns since the epoch (0 if the clock is before it).
+pub fn realtime_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
 }
 
 impl RowWriter for Mcap {
@@ -537,7 +596,7 @@ impl RowWriter for Mcap {
         }
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, &msg).map_err(std::io::Error::other)?;
-        let time_ns = (r.t_s * 1e9).round() as u64;
+        let time_ns = self.epoch() + (r.t_s * 1e9).round() as u64;
         self.last_ns = time_ns;
         let header = mcap::records::MessageHeader {
             channel_id: self.channel,
@@ -564,7 +623,7 @@ impl RowWriter for Mcap {
         }
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, &msg).map_err(std::io::Error::other)?;
-        let time_ns = ((t.t_s * 1e9).round() as u64).max(self.last_ns);
+        let time_ns = (self.epoch() + (t.t_s * 1e9).round() as u64).max(self.last_ns);
         self.event_seq += 1;
         let header = mcap::records::MessageHeader {
             channel_id: self.events,
@@ -581,7 +640,7 @@ impl RowWriter for Mcap {
         let msg = serde_json::json!({"cycle": n.cycle, "t_s": n.t_s, "set": n.text()});
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, &msg).map_err(std::io::Error::other)?;
-        let time_ns = ((n.t_s * 1e9).round() as u64).max(self.last_ns);
+        let time_ns = (self.epoch() + (n.t_s * 1e9).round() as u64).max(self.last_ns);
         self.param_seq += 1;
         let header = mcap::records::MessageHeader {
             channel_id: self.params,

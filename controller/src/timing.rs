@@ -1,16 +1,34 @@
-//! Fixed-size timing statistics: histograms with 1 µs bins, maxima with the cycle of the
-//! worst, percentiles read off the histogram. Sized at start-up; `add` never allocates.
+//! Fixed-size timing statistics: histograms with 1 µs bins up to 5 ms and log-spaced
+//! bins past it (eight an octave, to 20 s), maxima with the cycle of the worst,
+//! percentiles read off the histogram. Sized at start-up; `add` never allocates.
 
 use serde::Serialize;
 
-/// Number of 1 µs bins; anything above goes to the overflow bin (its exact maximum is
-/// kept separately).
+/// Number of 1 µs bins; anything above goes to the tail's log-spaced bins (and the
+/// exact maximum is kept separately).
 pub const BINS: usize = 5000;
+/// Log-spaced bins past [`BINS`] µs: [`TAIL_PER_OCTAVE`] an octave, twelve octaves (5 ms
+/// to 20.5 s); a longer sample counts in the last.
+pub const TAIL_BINS: usize = 96;
+pub const TAIL_PER_OCTAVE: usize = 8;
+const TAIL_FROM_NS: f64 = BINS as f64 * 1000.0;
+
+/// The tail bin of a sample of `ns` ≥ 5 ms.
+fn tail_bin(ns: u64) -> usize {
+    let octaves = (ns as f64 / TAIL_FROM_NS).log2();
+    ((octaves * TAIL_PER_OCTAVE as f64).floor().max(0.0) as usize).min(TAIL_BINS - 1)
+}
+
+/// The upper edge of tail bin `i`, µs.
+fn tail_edge_us(i: usize) -> f64 {
+    TAIL_FROM_NS / 1000.0 * 2f64.powf((i + 1) as f64 / TAIL_PER_OCTAVE as f64)
+}
 
 /// A histogram of non-negative durations in ns, 1 µs resolution.
 #[derive(Debug, Clone)]
 pub struct Histogram {
     bins: Box<[u64; BINS]>,
+    tail: [u64; TAIL_BINS],
     overflow: u64,
     count: u64,
     sum_ns: f64,
@@ -29,6 +47,7 @@ impl Histogram {
     pub fn new() -> Self {
         Self {
             bins: Box::new([0; BINS]),
+            tail: [0; TAIL_BINS],
             overflow: 0,
             count: 0,
             sum_ns: 0.0,
@@ -45,6 +64,7 @@ impl Histogram {
             self.bins[bin] += 1;
         } else {
             self.overflow += 1;
+            self.tail[tail_bin(ns)] += 1;
         }
         if ns > self.max_ns || self.count == 0 {
             self.max_ns = ns;
@@ -80,8 +100,8 @@ impl Histogram {
         }
     }
 
-    /// The `q`-quantile (0..=1) in µs: the upper edge of the bin that holds it, or the
-    /// exact maximum if it lies in the overflow bin.
+    /// The `q`-quantile (0..=1) in µs: the upper edge of the bin that holds it (within
+    /// 1 µs below 5 ms, within 9 % past it), never above the exact maximum.
     pub fn quantile_us(&self, q: f64) -> f64 {
         if self.count == 0 {
             return 0.0;
@@ -92,6 +112,12 @@ impl Histogram {
             seen += n;
             if seen >= rank {
                 return ((i + 1) as f64).min(self.max_ns as f64 / 1000.0);
+            }
+        }
+        for (i, n) in self.tail.iter().enumerate() {
+            seen += n;
+            if seen >= rank {
+                return tail_edge_us(i).min(self.max_ns as f64 / 1000.0);
             }
         }
         self.max_ns as f64 / 1000.0
@@ -185,6 +211,31 @@ impl TimingStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tail_past_5_ms_keeps_its_percentiles() {
+        // 10 000 samples: 9 980 of 100 µs, then 20 spread from 6 to 120 ms.
+        let mut h = Histogram::new();
+        for k in 0..9980 {
+            h.add(100_000, k);
+        }
+        let tail: Vec<u64> = (0..20).map(|i| 6_000_000 + i * 6_000_000).collect();
+        for (k, ns) in tail.iter().enumerate() {
+            h.add(*ns as i64, 10_000 + k as u64);
+        }
+        // p99.9 is the 9 990th sample: the tail's 10th, 60 ms.
+        let p999 = h.quantile_us(0.999);
+        assert!(
+            (60_000.0..=60_000.0 * 1.091).contains(&p999),
+            "p99.9 {p999} µs against 60 000 µs"
+        );
+        // p99.95 is the 15th: 90 ms; the maximum is exact.
+        let p9995 = h.quantile_us(0.9995);
+        assert!((90_000.0..=90_000.0 * 1.091).contains(&p9995), "{p9995}");
+        assert_eq!(h.summary().max_us, 120_000.0);
+        // Below 5 ms, 1 µs bins as before: 100 µs reads as its bin's upper edge.
+        assert_eq!(h.quantile_us(0.5), 101.0);
+    }
 
     #[test]
     fn quantiles_come_from_the_bins_and_max_is_exact() {

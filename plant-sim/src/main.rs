@@ -31,7 +31,7 @@ use plant_sim::SimPlant;
 
 /// Serves a preset's simulated plant on the HAL channels (iceoryx2 shared memory).
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("TDC_COMMIT"), ")"), about)]
 struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
@@ -289,13 +289,30 @@ fn log_event(e: &DriveEvent, own: &hal::DriveConfig, prefix: &str) {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
+    // RUST_LOG filters (default `info`); TDC_LOG_FORMAT=json writes one JSON object a
+    // line; colour only on a terminal, and never with NO_COLOR set.
+    let builder = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
-        .with_writer(std::io::stderr)
-        .init();
+        .with_writer(std::io::stderr);
+    match std::env::var("TDC_LOG_FORMAT").as_deref() {
+        Ok("json") => builder.json().init(),
+        Ok("text") | Err(std::env::VarError::NotPresent) => {
+            use std::io::IsTerminal as _;
+            let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
+            builder.with_ansi(colour).init();
+        }
+        Ok(other) => {
+            eprintln!("error: TDC_LOG_FORMAT={other:?}: must be \"text\" or \"json\"");
+            return ExitCode::from(2);
+        }
+        Err(e) => {
+            eprintln!("error: TDC_LOG_FORMAT: {e}");
+            return ExitCode::from(2);
+        }
+    }
     let cli = Cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);

@@ -30,7 +30,7 @@ use hal::message::fixed_str;
 use hal::{GoalRequest, GoalResponse, ParamRequest, ParamResponse, StateSample};
 
 #[derive(Debug, Parser)]
-#[command(version, about = "Command-line client of a running TDC controller")]
+#[command(version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("TDC_COMMIT"), ")"), about = "Command-line client of a running TDC controller")]
 struct Cli {
     /// Prefix of the controller's shared-memory services.
     #[arg(long, default_value = "tdc", global = true)]
