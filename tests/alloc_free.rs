@@ -256,13 +256,22 @@ fn publishing_the_state_stream_allocates_nothing_on_the_loop() {
     let config = hal::ipc::IpcConfig::new(&prefix);
     let mut stream = controller::stream::StateStream::open(&config, &["joint1"]).expect("stream");
     let mut monitor = hal::ipc::stream::StateMonitor::open(&config).expect("monitor");
-    let record = controller::CycleRecord::default();
+    let mut record = controller::CycleRecord::default();
+    // With the live figures' observer in front, as the controller binary runs it.
+    let progress = controller::progress::Progress::default();
+    let mut tee = controller::progress::Tee {
+        first: Some(&mut stream),
+        progress: &progress,
+        axes: 1,
+    };
     let (n, ()) = count(|| {
-        for _ in 0..2000 {
-            stream.cycle(&record, 0);
+        for k in 0..2000 {
+            record.error[0] = k as f64 * 1e-6;
+            tee.cycle(&record, 0);
         }
     });
     assert_eq!(n, 0, "{n} allocations in 2000 samples");
+    drop(tee);
     // And they reach a monitor.
     let mut got = 0;
     let end = std::time::Instant::now() + std::time::Duration::from_secs(5);

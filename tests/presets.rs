@@ -259,3 +259,73 @@ fn a_transport_fault_is_refused_by_the_in_process_backend() {
         "{err}"
     );
 }
+
+#[test]
+fn a_long_run_logs_its_progress_without_colour_into_a_pipe() {
+    let out = tdc_tests::bins::controller()
+        .args([
+            "--preset",
+            "faraman-at2",
+            "--duration-s",
+            "1000",
+            "--progress-s",
+            "0.3",
+        ])
+        .output()
+        .expect("controller");
+    assert!(out.status.success());
+    let log = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("progress: t = "))
+        .collect();
+    assert!(!lines.is_empty(), "no progress line in\n{log}");
+    assert!(
+        lines[0].contains("of 1000.0") && lines[0].contains("cycles/s") && lines[0].contains("ETA"),
+        "{}",
+        lines[0]
+    );
+    assert!(!log.contains('\u{1b}'), "colour codes in a pipe:\n{log}");
+}
+
+#[test]
+fn the_version_names_its_commit_and_an_embedded_preset_prints_as_it_loads() {
+    let out = tdc_tests::bins::controller()
+        .arg("--version")
+        .output()
+        .expect("controller");
+    let version = String::from_utf8_lossy(&out.stdout);
+    let commit = version
+        .split("(commit ")
+        .nth(1)
+        .and_then(|c| c.split(')').next())
+        .unwrap_or_else(|| panic!("no commit in {version:?}"));
+    assert!(
+        commit == "unknown"
+            || (commit.len() == 12 && commit.chars().all(|c| c.is_ascii_hexdigit())),
+        "{version}"
+    );
+    let out = tdc_tests::bins::controller()
+        .args(["--print-preset", "jtm10"])
+        .output()
+        .expect("controller");
+    assert!(out.status.success());
+    let printed = config::Source {
+        label: "printed".into(),
+        text: String::from_utf8(out.stdout).expect("UTF-8"),
+    };
+    let embedded = config::Source::embedded("jtm10").expect("jtm10");
+    assert_eq!(
+        config::load(&printed, &[]).expect("loads"),
+        config::load(&embedded, &[]).expect("loads")
+    );
+    let bad = tdc_tests::bins::controller()
+        .args(["--print-preset", "nope"])
+        .output()
+        .expect("controller");
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("pendulum"),
+        "names the choices"
+    );
+}

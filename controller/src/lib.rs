@@ -19,6 +19,7 @@ pub mod cycle;
 pub mod envelope;
 pub mod law;
 pub mod plan;
+pub mod progress;
 pub mod recorder;
 pub mod report;
 pub mod runtime;

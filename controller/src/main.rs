@@ -69,6 +69,10 @@ struct Cli {
     /// there goes to its safe output at once, latched) and exit.
     #[arg(long)]
     estop: bool,
+    /// Log the run's progress (time, rate, overruns, wake-up max, max |e|) every this
+    /// many seconds of wall time, on a thread of its own; 0: never.
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    progress_s: f64,
     /// Write an embedded preset's TOML to stdout (to edit and pass with --config) and
     /// exit.
     #[arg(long, value_name = "NAME", value_parser = clap::builder::PossibleValuesParser::new(config::EMBEDDED.map(|(n, _)| n)))]
@@ -261,6 +265,31 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             ))
         })?),
         None => None,
+    };
+    // Live figures every few seconds, logged off the loop.
+    if !(cli.progress_s.is_finite() && (0.0..=3600.0).contains(&cli.progress_s)) {
+        return Err(AppError::Startup(format!(
+            "--progress-s {}: must be in [0, 3600] (0: no progress lines)",
+            cli.progress_s
+        )));
+    }
+    let progress = Arc::new(controller::progress::Progress::default());
+    let loop_progress = Arc::clone(&progress);
+    let _reporter = if cli.progress_s > 0.0 {
+        let (unit, scale) = controller::cycle::display_unit(&preset);
+        let finite = (!serve && cli.trajectory.is_none()).then_some(preset.controller.duration_s);
+        Some(
+            controller::progress::Reporter::start(
+                Arc::clone(&progress),
+                std::time::Duration::from_secs_f64(cli.progress_s),
+                finite,
+                unit,
+                scale,
+            )
+            .map_err(|e| AppError::Startup(format!("cannot start the progress thread: {e}")))?,
+        )
+    } else {
+        None
     };
     // The wall clock at the loop's t = 0, for the MCAP log times.
     let epoch_ns = Arc::new(std::sync::atomic::AtomicU64::new(0));
@@ -464,12 +493,17 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 let commands = port.as_mut();
                 #[cfg(not(feature = "iceoryx2"))]
                 let commands = None;
+                let mut tee = controller::progress::Tee {
+                    first: observer,
+                    progress: &loop_progress,
+                    axes: preset.axes(),
+                };
                 let ending = runtime::run_observed(
                     &mut ctl,
                     cycles,
                     pacing,
                     sink.as_mut(),
-                    observer,
+                    Some(&mut tee),
                     commands,
                     &stop,
                     &loop_estop,
