@@ -329,3 +329,24 @@ fn the_version_names_its_commit_and_an_embedded_preset_prints_as_it_loads() {
         "names the choices"
     );
 }
+
+#[test]
+fn an_axis_name_that_would_break_a_recording_column_is_refused() {
+    for bad in ["a,b", "1st", "sp ace", "\"q\""] {
+        let e = config::load(
+            &Source::embedded("pendulum").expect("pendulum"),
+            &[config::string_override("drive.axis.0.name", bad)],
+        )
+        .expect_err(bad)
+        .to_string();
+        assert!(
+            e.contains("drive.axis[0].name") && e.contains("[A-Za-z0-9_-]"),
+            "{bad}: {e}"
+        );
+    }
+    config::load(
+        &Source::embedded("pendulum").expect("pendulum"),
+        &[config::string_override("drive.axis.0.name", "arm_1-left")],
+    )
+    .expect("a well-formed name");
+}

@@ -611,6 +611,45 @@ fn an_mcap_file_of_the_controller_carries_epoch_times_its_metadata_and_its_prese
         let v: serde_json::Value = serde_json::from_slice(&msg.data).expect("JSON");
         let t_ns = (v["t_s"].as_f64().expect("t_s") * 1e9).round() as u64;
         offsets.insert(msg.log_time - t_ns);
+        // Every field the schema requires, of its type, and each joint's too.
+        let schema = msg.channel.schema.as_ref().expect("a schema");
+        assert_eq!(schema.encoding, "jsonschema");
+        let schema: serde_json::Value = serde_json::from_slice(&schema.data).expect("JSON");
+        for key in schema["required"].as_array().expect("required") {
+            let key = key.as_str().expect("a key");
+            let kind = schema["properties"][key]["type"].as_str().expect("typed");
+            let ok = match kind {
+                "integer" => v[key].is_u64(),
+                "number" => v[key].is_number(),
+                "string" => v[key].is_string(),
+                "array" => v[key].is_array(),
+                "object" => v[key].is_object(),
+                other => panic!("type {other}"),
+            };
+            assert!(ok, "{key}: {} is not {kind}", v[key]);
+            assert!(
+                schema["properties"][key]["description"].is_string() || kind == "object",
+                "{key} has no description (unit)"
+            );
+        }
+        let joint = &schema["properties"]["joints"]["properties"]["joint1"];
+        for key in joint["required"].as_array().expect("joint fields") {
+            let key = key.as_str().expect("key");
+            assert!(v["joints"]["joint1"][key].is_number(), "joint1.{key}");
+            let unit = joint["properties"][key]["description"]
+                .as_str()
+                .expect("described");
+            assert!(
+                unit.contains("rad") || unit.contains("N·m"),
+                "{key}: {unit}"
+            );
+        }
+        assert_eq!(
+            v["counts"].as_array().map(Vec::len),
+            Some(1),
+            "one axis's counts"
+        );
+        assert_eq!(v["faults"], 0);
     }
     assert_eq!(offsets.len(), 1, "one epoch offset");
     let epoch = *offsets.first().expect("messages");

@@ -71,6 +71,8 @@ pub struct CycleRecord {
     /// `hal::Status`; zero when none came).
     pub faults: u32,
     pub status: u32,
+    /// The drive's raw encoder counts in the cycle's answer (θ(k+1)), per axis.
+    pub counts: [u32; MAX_AXES],
 }
 
 /// Why a run stopped early. `Copy`: made on the real-time path.
@@ -1004,6 +1006,7 @@ impl<B: DriveBackend> Controller<B> {
             state: self.supervisor.state(),
             faults: 0,
             status: 0,
+            counts: [0; MAX_AXES],
         };
         self.stats.add(t, &reference.vel, &out, self.axes);
         let fb = match self.backend.exchange(&cmd) {
@@ -1024,6 +1027,7 @@ impl<B: DriveBackend> Controller<B> {
         record.timing.exchange_ns = clock.now_ns().saturating_sub(t1);
         record.faults = fb.fault;
         record.status = fb.status;
+        record.counts = fb.counts;
         // A fault names the cycle whose command it answers, as the record does.
         let answered = self.take_feedback(&fb, t);
         self.cycle += 1;

@@ -339,6 +339,11 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 epoch_ns: Arc::clone(&epoch_ns),
                 metadata,
                 preset_toml: Some(tunable.text()),
+                position_unit: match preset.drive.axis[0].kind {
+                    config::AxisKind::Rotary => "rad".into(),
+                    config::AxisKind::Linear => "m".into(),
+                },
+                command_unit: preset.drive.mode.unit().into(),
             };
             let overflow = if realtime {
                 Overflow::DropAndCount

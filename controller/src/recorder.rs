@@ -170,6 +170,9 @@ pub struct Layout {
     pub metadata: std::collections::BTreeMap<String, String>,
     /// MCAP: the effective preset, attached as `preset.toml`.
     pub preset_toml: Option<String>,
+    /// MCAP schema: the unit of positions (`rad`, `m`) and of commands (`N·m`, `V`).
+    pub position_unit: String,
+    pub command_unit: String,
 }
 
 /// The writer thread's result.
@@ -438,17 +441,60 @@ impl Mcap {
             .profile("")
             .create(out)
             .map_err(mcap_err)?;
+        // Every field with its unit: rad for rotary axes, m for linear ones, the command
+        // in the drive's unit (N·m or V).
+        let (pos_unit, cmd_unit) = (&layout.position_unit, &layout.command_unit);
+        let number = |d: String| serde_json::json!({"type": "number", "description": d});
+        let mut joint_props = serde_json::Map::new();
+        for (key, what) in [
+            ("ref", format!("the reference θd(k), {pos_unit}")),
+            ("pos", format!("the measured position θ(k), {pos_unit}")),
+            ("err", format!("the tracking error θd − θ, {pos_unit}")),
+            ("cmd", format!("the command u(k) sent, {cmd_unit}")),
+            (
+                "eps_hat",
+                format!("TDCGE's gradient estimate ε̂ (0 otherwise), {pos_unit}/s²"),
+            ),
+        ] {
+            joint_props.insert(key.into(), number(what));
+        }
+        let joint = serde_json::json!({
+            "type": "object", "properties": joint_props,
+            "required": ["ref", "pos", "err", "cmd", "eps_hat"]
+        });
+        let mut joints = serde_json::Map::new();
+        for name in &layout.axis_names {
+            joints.insert(name.clone(), joint.clone());
+        }
         let schema = serde_json::json!({
             "type": "object",
             "title": "tdc.Cycle",
             "properties": {
-                "seq": {"type": "integer"},
-                "cycle": {"type": "integer"},
-                "t_s": {"type": "number"},
-                "joints": {"type": "object", "description": "per joint: ref, pos, err, cmd, eps_hat (SI)"},
-                "timing_ns": {"type": "object"},
-                "state": {"type": "string", "description": "the supervisor's state after the cycle"}
-            }
+                "seq": {"type": "integer", "description": "1, 2, 3… per record: a gap is a lost record"},
+                "cycle": {"type": "integer", "description": "the period index k (t = k·L)"},
+                "t_s": {"type": "number", "description": "the run's time k·L, s"},
+                "joints": {"type": "object", "properties": joints},
+                "counts": {
+                    "type": "array", "items": {"type": "integer"},
+                    "description": "the drive's raw encoder counts per axis in the cycle's answer (θ(k+1)), counts"
+                },
+                "faults": {"type": "integer", "description": "the drive's fault bits in the answer (hal::Faults)"},
+                "status": {"type": "integer", "description": "the drive's status bits in the answer (hal::Status)"},
+                "timing_ns": {
+                    "type": "object",
+                    "description": "real time only, ns: wake-up latency, compute, exchange, period",
+                    "properties": {
+                        "wake_latency": {"type": "integer"}, "compute": {"type": "integer"},
+                        "exchange": {"type": "integer"}, "period": {"type": "integer"}
+                    }
+                },
+                "state": {
+                    "type": "string",
+                    "enum": ["disabled", "enabling", "enabled", "stopping", "faulted"],
+                    "description": "the supervisor's state after the cycle"
+                }
+            },
+            "required": ["seq", "cycle", "t_s", "joints", "counts", "faults", "status", "state"]
         });
         let schema_id = writer
             .add_schema("tdc.Cycle", "jsonschema", schema.to_string().as_bytes())
@@ -585,7 +631,8 @@ impl RowWriter for Mcap {
         }
         let mut msg = serde_json::json!({
             "seq": r.seq, "cycle": r.cycle, "t_s": r.t_s, "joints": joints,
-            "state": r.state.name()
+            "counts": &r.counts[..self.axis_names.len()], "faults": r.faults,
+            "status": r.status, "state": r.state.name()
         });
         if self.timing {
             let t = r.timing;

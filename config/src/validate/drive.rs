@@ -53,11 +53,17 @@ pub(super) fn drive(c: &Check<'_>, raw: &RawDrive) -> Result<DriveParams, Config
 /// handshake carries it (`hal::AxisConfig`).
 fn axis_params(c: &Check<'_>, i: usize, a: &RawAxis) -> Result<AxisParams, ConfigError> {
     let key = |k: &str| format!("drive.axis[{i}].{k}");
-    if a.name.is_empty() || a.name.len() > 16 {
+    // A name becomes recording columns (`<name>_ref`), a trajectory file's header and a
+    // wire field: nothing in it may break a column.
+    let well_formed = a.name.starts_with(|ch: char| ch.is_ascii_alphabetic())
+        && a.name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if a.name.is_empty() || a.name.len() > 16 || !well_formed {
         return Err(c.fail(
             &key("name"),
             format!("{:?}", a.name),
-            "must be 1 to 16 bytes",
+            "must be 1 to 16 characters of [A-Za-z0-9_-], beginning with a letter",
         ));
     }
     let (kind, mut encoder) = match a.encoder.as_str() {
