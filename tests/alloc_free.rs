@@ -271,7 +271,6 @@ fn publishing_the_state_stream_allocates_nothing_on_the_loop() {
         }
     });
     assert_eq!(n, 0, "{n} allocations in 2000 samples");
-    drop(tee);
     // And they reach a monitor.
     let mut got = 0;
     let end = std::time::Instant::now() + std::time::Duration::from_secs(5);
