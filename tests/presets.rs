@@ -350,3 +350,30 @@ fn an_axis_name_that_would_break_a_recording_column_is_refused() {
     )
     .expect("a well-formed name");
 }
+
+#[test]
+fn the_deployment_guide_shows_the_unit_files_of_deploy_as_they_are() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let guide = std::fs::read_to_string(root.join("docs/deployment.md")).expect("guide");
+    for name in [
+        "tdc.service",
+        "tdc-drive.service",
+        "tdc-controller.service",
+        "tdc.conf",
+    ] {
+        let file = std::fs::read_to_string(root.join("deploy").join(name)).expect(name);
+        let marker = format!("[`deploy/{name}`](../deploy/{name})):");
+        let at = guide
+            .find(&marker)
+            .unwrap_or_else(|| panic!("the guide cites {name}"));
+        let after = &guide[at..];
+        let start = after.find("```").expect("a block");
+        let body = &after[start..];
+        let body = &body[body.find('\n').expect("fence line") + 1..];
+        let body = &body[..body.find("```").expect("the block's end")];
+        assert_eq!(
+            body, file,
+            "docs/deployment.md's {name} differs from deploy/{name}"
+        );
+    }
+}

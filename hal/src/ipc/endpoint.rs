@@ -126,6 +126,76 @@ pub(super) fn side_node(
     Ok((node, domain))
 }
 
+/// A side publish-subscribe service (the state stream, the setpoints) with its port,
+/// on a node of its own: port, service, node and domain, dropped in this order.
+pub(super) struct SideTopic<T: Debug + ZeroCopySend + 'static, P> {
+    pub port: P,
+    pub _service: publish_subscribe::PortFactory<Service, T, ()>,
+    _node: Node<Service>,
+    _domain: Domain,
+}
+
+/// Opens (or creates) the side topic `name` with one publisher, `subscribers`
+/// subscribers, no history, a buffer of `buffer` per subscriber whose oldest sample is
+/// overwritten (the publisher never waits), one borrowed sample at a time; a service
+/// made by someone else with other settings is refused. `make` creates the port.
+pub(super) fn side_topic<T: Debug + ZeroCopySend + 'static, P>(
+    config: &IpcConfig,
+    name: String,
+    node_name: &str,
+    subscribers: usize,
+    buffer: usize,
+    make: impl FnOnce(&publish_subscribe::PortFactory<Service, T, ()>) -> Result<P, IpcError>,
+) -> Result<SideTopic<T, P>, IpcError> {
+    let (node, domain) = side_node(config, node_name)?;
+    let service = node
+        .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
+            service: name.clone(),
+            reason: format!("{e:?}"),
+        })?)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(subscribers)
+        .history_size(0)
+        .subscriber_max_buffer_size(buffer)
+        .subscriber_max_borrowed_samples(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            service: name.clone(),
+            reason: format!("{e:?}"),
+        })?;
+    let c = service.static_config();
+    if c.max_publishers() != 1
+        || c.max_subscribers() != subscribers
+        || c.history_size() != 0
+        || c.subscriber_max_buffer_size() != buffer
+        || !c.has_safe_overflow()
+    {
+        // Made by someone else with room for a second publisher, history delivered on
+        // the publisher's send, or a publisher blocked by a full subscriber: refused.
+        return Err(IpcError::Incompatible {
+            service: name,
+            found: format!(
+                "max_publishers {}, max_subscribers {}, history_size {}, buffer {}, safe \
+                 overflow {}",
+                c.max_publishers(),
+                c.max_subscribers(),
+                c.history_size(),
+                c.subscriber_max_buffer_size(),
+                c.has_safe_overflow()
+            ),
+        });
+    }
+    let port = make(&service)?;
+    Ok(SideTopic {
+        port,
+        _service: service,
+        _node: node,
+        _domain: domain,
+    })
+}
+
 impl Drop for Domain {
     fn drop(&mut self) {
         let mut nodes = 0;

@@ -11,10 +11,9 @@ use core::fmt::Debug;
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::{PortFactory as _, ServiceName};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
-use super::endpoint::{Domain, Service, side_node};
+use super::endpoint::{Service, SideTopic, side_topic};
 use super::{IpcConfig, IpcError};
 use crate::backend::{ErrorKind, HalError};
 use crate::message::Setpoint;
@@ -22,56 +21,21 @@ use crate::message::Setpoint;
 /// Setpoints the subscriber may fall behind before it loses the oldest.
 const BUFFER: usize = 16;
 
-struct Opened<P> {
-    port: P,
-    _service: PortFactory<Service, Setpoint, ()>,
-    _node: iceoryx2::node::Node<Service>,
-    _domain: Domain,
-}
+type Opened<P> = SideTopic<Setpoint, P>;
 
 fn open<P>(
     config: &IpcConfig,
     node_name: &str,
     make: impl FnOnce(&PortFactory<Service, Setpoint, ()>) -> Result<P, IpcError>,
 ) -> Result<Opened<P>, IpcError> {
-    let name = config.setpoint_service();
-    let (node, domain) = side_node(config, node_name)?;
-    let service = node
-        .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
-            service: name.clone(),
-            reason: format!("{e:?}"),
-        })?)
-        .publish_subscribe::<Setpoint>()
-        .max_publishers(1)
-        .max_subscribers(1)
-        .history_size(0)
-        .subscriber_max_buffer_size(BUFFER)
-        .subscriber_max_borrowed_samples(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            service: name.clone(),
-            reason: format!("{e:?}"),
-        })?;
-    let c = service.static_config();
-    if c.max_publishers() != 1 || c.max_subscribers() != 1 || c.history_size() != 0 {
-        return Err(IpcError::Incompatible {
-            service: name,
-            found: format!(
-                "max_publishers {}, max_subscribers {}, history_size {}",
-                c.max_publishers(),
-                c.max_subscribers(),
-                c.history_size()
-            ),
-        });
-    }
-    let port = make(&service)?;
-    Ok(Opened {
-        port,
-        _service: service,
-        _node: node,
-        _domain: domain,
-    })
+    side_topic(
+        config,
+        config.setpoint_service(),
+        node_name,
+        1,
+        BUFFER,
+        make,
+    )
 }
 
 /// The planner's end.

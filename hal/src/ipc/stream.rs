@@ -11,10 +11,9 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::{PortFactory as _, ServiceName};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
-use super::endpoint::{Domain, Service, side_node};
+use super::endpoint::{Service, SideTopic, side_topic};
 use super::{IpcConfig, IpcError};
 use crate::backend::{ErrorKind, HalError};
 use crate::message::StateSample;
@@ -24,67 +23,21 @@ pub const MAX_MONITORS: usize = 8;
 /// Samples a monitor may fall behind before it loses the oldest.
 const BUFFER: usize = 256;
 
-/// Port, service, node and domain, dropped in this order.
-struct Opened<P> {
-    port: P,
-    _service: PortFactory<Service, StateSample, ()>,
-    _node: iceoryx2::node::Node<Service>,
-    _domain: Domain,
-}
+type Opened<P> = SideTopic<StateSample, P>;
 
 fn open<P>(
     config: &IpcConfig,
     node_name: &str,
     make: impl FnOnce(&PortFactory<Service, StateSample, ()>) -> Result<P, IpcError>,
 ) -> Result<Opened<P>, IpcError> {
-    let name = config.state_service();
-    let (node, domain) = side_node(config, node_name)?;
-    let service = node
-        .service_builder(&ServiceName::new(&name).map_err(|e| IpcError::Service {
-            service: name.clone(),
-            reason: format!("{e:?}"),
-        })?)
-        .publish_subscribe::<StateSample>()
-        .max_publishers(1)
-        .max_subscribers(MAX_MONITORS)
-        .history_size(0)
-        .subscriber_max_buffer_size(BUFFER)
-        .subscriber_max_borrowed_samples(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            service: name.clone(),
-            reason: format!("{e:?}"),
-        })?;
-    let c = service.static_config();
-    if c.max_publishers() != 1
-        || c.max_subscribers() != MAX_MONITORS
-        || c.history_size() != 0
-        || c.subscriber_max_buffer_size() != BUFFER
-        || !c.has_safe_overflow()
-    {
-        // Made by someone else with room for a second publisher, history delivered on
-        // the publisher's send, or a publisher blocked by a full subscriber: refused.
-        return Err(IpcError::Incompatible {
-            service: name,
-            found: format!(
-                "max_publishers {}, max_subscribers {}, history_size {}, buffer {}, safe \
-                 overflow {}",
-                c.max_publishers(),
-                c.max_subscribers(),
-                c.history_size(),
-                c.subscriber_max_buffer_size(),
-                c.has_safe_overflow()
-            ),
-        });
-    }
-    let port = make(&service)?;
-    Ok(Opened {
-        port,
-        _service: service,
-        _node: node,
-        _domain: domain,
-    })
+    side_topic(
+        config,
+        config.state_service(),
+        node_name,
+        MAX_MONITORS,
+        BUFFER,
+        make,
+    )
 }
 
 /// The controller's end: publishes one sample per cycle.
