@@ -612,13 +612,8 @@ impl<B: DriveBackend> Controller<B> {
         &mut self,
         mut plan: Box<Plan>,
     ) -> Result<(Option<Box<Plan>>, bool), (Box<Plan>, NotNow)> {
-        if !self.serving {
-            return Err((plan, NotNow::NotServing));
-        }
-        match self.supervisor.state() {
-            State::Stopping => return Err((plan, NotNow::Stopping)),
-            State::Enabled => {}
-            s => return Err((plan, NotNow::NotCommanding(s))),
+        if let Err(why) = self.taking_goals() {
+            return Err((plan, why));
         }
         let next = self.source_at(self.cycle);
         plan.restart_from(&next);
@@ -629,18 +624,23 @@ impl<B: DriveBackend> Controller<B> {
         Ok((old, preempted))
     }
 
-    /// Serving: a setpoint stream replaces what runs, from the reference it would have
-    /// had at the next cycle (held there until the first setpoint comes). Returns
-    /// whether a goal was running (preempted). Refused as [`install`](Self::install) is.
-    pub fn stream(&mut self) -> Result<bool, NotNow> {
+    /// Whether a goal may begin now: serving, enabled, no controlled stop under way.
+    fn taking_goals(&self) -> Result<(), NotNow> {
         if !self.serving {
             return Err(NotNow::NotServing);
         }
         match self.supervisor.state() {
-            State::Stopping => return Err(NotNow::Stopping),
-            State::Enabled => {}
-            s => return Err(NotNow::NotCommanding(s)),
+            State::Stopping => Err(NotNow::Stopping),
+            State::Enabled => Ok(()),
+            s => Err(NotNow::NotCommanding(s)),
         }
+    }
+
+    /// Serving: a setpoint stream replaces what runs, from the reference it would have
+    /// had at the next cycle (held there until the first setpoint comes). Returns
+    /// whether a goal was running (preempted). Refused as [`install`](Self::install) is.
+    pub fn stream(&mut self) -> Result<bool, NotNow> {
+        self.taking_goals()?;
         // Where the reference is, at its velocity, until the first setpoint comes.
         let mut last = self.source_at(self.cycle);
         last.acc = [0.0; MAX_AXES];
@@ -744,14 +744,7 @@ impl<B: DriveBackend> Controller<B> {
     /// Serving: a controlled stop of the motion, then hold. Returns whether a goal was
     /// running (it ends `Halted`).
     pub fn halt(&mut self) -> Result<bool, NotNow> {
-        if !self.serving {
-            return Err(NotNow::NotServing);
-        }
-        match self.supervisor.state() {
-            State::Stopping => return Err(NotNow::Stopping),
-            State::Enabled => {}
-            s => return Err(NotNow::NotCommanding(s)),
-        }
+        self.taking_goals()?;
         let running = self.goal == Goal::Running;
         if running {
             self.goal = Goal::Halted { cycle: self.cycle };
