@@ -5,6 +5,8 @@
 # binaries; prints compute and exchange p50/p99 and overruns of both.
 #
 # usage: scripts/bench-state-stream.sh [DURATION_S=20] [BIN_DIR=target/release]
+# MONITOR=foxglove runs three Foxglove bridges (`tdcctl foxglove`, every sample) as
+# the monitors instead of `tdcctl watch`.
 # PIN=1 pins as a deployment would: the controller's loop to CPU 1, plant-sim's to
 # CPU 0, the monitors (taskset) to CPU 1 beside the loop, which they cannot preempt
 # (SCHED_FIFO against their SCHED_OTHER), instead of letting the scheduler spread all.
@@ -35,8 +37,15 @@ for monitors in 0 3; do
     ctl=$!
     sleep 1
     for _ in $(seq "$monitors"); do
-        "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" --json watch --interval-ms "${MONITOR_INTERVAL_MS:-0}" --idle-s 3 \
-            > /dev/null 2>> "$out/monitors-$monitors.log" &
+        if [ "${MONITOR:-watch}" = foxglove ]; then
+            # The Foxglove bridge, every sample (no WebSocket client subscribed).
+            "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" foxglove --port 0 \
+                --rate-hz 0 --idle-s 3 2>> "$out/monitors-$monitors.log" &
+        else
+            "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" --json watch \
+                --interval-ms "${MONITOR_INTERVAL_MS:-0}" --idle-s 3 \
+                > /dev/null 2>> "$out/monitors-$monitors.log" &
+        fi
         pids+=("$!")
     done
     wait "$ctl"

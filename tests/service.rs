@@ -754,3 +754,69 @@ fn after_the_emergency_stop_a_serving_controller_refuses_reset_and_enable() {
         Vec::<String>::new()
     );
 }
+
+#[test]
+fn the_foxglove_bridge_serves_live_state_to_a_websocket_client() {
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest as _;
+    let s = serve("foxglove", "faraman-at2", &[]);
+    let mut bridge = Running::spawn(
+        bins::tdcctl()
+            .args(["--service-prefix", &s.prefix, "foxglove", "--port", "0"])
+            .args(["--rate-hz", "50"]),
+    );
+    let line = bridge.wait_for_line("serving", PATIENCE);
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("ws://"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_owned();
+    let mut request = url.as_str().into_client_request().expect("request");
+    request.headers_mut().insert(
+        "Sec-WebSocket-Protocol",
+        "foxglove.sdk.v1".parse().expect("header"),
+    );
+    let (mut ws, _) = tungstenite::connect(request).expect("connect");
+    // The server's info, then its channels: find /tdc/state and subscribe.
+    let channel = loop {
+        match ws.read().expect("read") {
+            Message::Text(t) => {
+                let v: serde_json::Value = serde_json::from_str(&t).expect("JSON");
+                if v["op"] == "advertise" {
+                    let c = v["channels"]
+                        .as_array()
+                        .and_then(|cs| cs.iter().find(|c| c["topic"] == "/tdc/state"))
+                        .expect("/tdc/state advertised")
+                        .clone();
+                    assert_eq!(c["encoding"], "json");
+                    assert_eq!(c["schemaName"], "tdc.State");
+                    break c["id"].as_u64().expect("channel id");
+                }
+            }
+            _ => {}
+        }
+    };
+    let subscribe = serde_json::json!({"op": "subscribe",
+        "subscriptions": [{"id": 7, "channelId": channel}]});
+    ws.send(Message::Text(subscribe.to_string().into()))
+        .expect("subscribe");
+    // Binary message data: opcode 1, subscription id, log time, the JSON sample.
+    let mut cycles = Vec::new();
+    while cycles.len() < 20 {
+        if let Message::Binary(b) = ws.read().expect("read") {
+            assert_eq!(b[0], 1, "message data");
+            assert_eq!(u32::from_le_bytes(b[1..5].try_into().expect("id")), 7);
+            let v: serde_json::Value = serde_json::from_slice(&b[13..]).expect("JSON");
+            assert_eq!(v["state"], "enabled", "{v}");
+            assert_eq!(v["joints"].as_array().map(Vec::len), Some(3));
+            assert_eq!(v["joints"][1]["name"], "shoulder");
+            cycles.push(v["cycle"].as_u64().expect("cycle"));
+        }
+    }
+    assert!(cycles.windows(2).all(|w| w[1] > w[0]), "live: {cycles:?}");
+    let _ = ws.close(None);
+    bridge.signal(bins::SIGINT);
+    let (status, _, log) = bridge.finish();
+    assert_eq!(status.code(), Some(0), "{log}");
+    let _ = s.finish(0);
+}
