@@ -779,21 +779,18 @@ fn the_foxglove_bridge_serves_live_state_to_a_websocket_client() {
     let (mut ws, _) = tungstenite::connect(request).expect("connect");
     // The server's info, then its channels: find /tdc/state and subscribe.
     let channel = loop {
-        match ws.read().expect("read") {
-            Message::Text(t) => {
-                let v: serde_json::Value = serde_json::from_str(&t).expect("JSON");
-                if v["op"] == "advertise" {
-                    let c = v["channels"]
-                        .as_array()
-                        .and_then(|cs| cs.iter().find(|c| c["topic"] == "/tdc/state"))
-                        .expect("/tdc/state advertised")
-                        .clone();
-                    assert_eq!(c["encoding"], "json");
-                    assert_eq!(c["schemaName"], "tdc.State");
-                    break c["id"].as_u64().expect("channel id");
-                }
+        if let Message::Text(t) = ws.read().expect("read") {
+            let v: serde_json::Value = serde_json::from_str(&t).expect("JSON");
+            if v["op"] == "advertise" {
+                let c = v["channels"]
+                    .as_array()
+                    .and_then(|cs| cs.iter().find(|c| c["topic"] == "/tdc/state"))
+                    .expect("/tdc/state advertised")
+                    .clone();
+                assert_eq!(c["encoding"], "json");
+                assert_eq!(c["schemaName"], "tdc.State");
+                break c["id"].as_u64().expect("channel id");
             }
-            _ => {}
         }
     };
     let subscribe = serde_json::json!({"op": "subscribe",
