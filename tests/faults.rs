@@ -107,7 +107,7 @@ fn drill_with(name: &str, faults: &str, mode: &str, duration_s: &str, extra: &[&
     let header: Vec<&str> = lines.next().expect("header").split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name);
     let (err, exchange, state) = (
-        col("joint1_err").expect("err column"),
+        col("joint1_err_rad").expect("err column"),
         col("exchange_ns"),
         col("state").expect("state column"),
     );

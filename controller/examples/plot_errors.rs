@@ -35,23 +35,33 @@ fn read(path: &str, joint: Option<&str>, scale: f64) -> Result<Trace, Box<dyn Er
         .ok_or(format!("{path}: no t_s column"))?;
     let (col, name) = match joint {
         Some(j) => {
+            // `<joint>_err` with its unit (`_rad`, `_m`), or bare.
             let want = format!("{j}_err");
             let c = header
                 .iter()
-                .position(|h| *h == want)
+                .position(|h| {
+                    *h == want || h.strip_prefix(&want).is_some_and(|u| u.starts_with('_'))
+                })
                 .ok_or(format!("{path}: no {want} column"))?;
             (c, j.to_owned())
         }
         None => {
             let c = header
                 .iter()
-                .position(|h| h.ends_with("_err"))
+                .position(|h| {
+                    h.ends_with("_err") || h.ends_with("_err_rad") || h.ends_with("_err_m")
+                })
                 .ok_or(format!("{path}: no error column"))?;
-            (c, header[c].trim_end_matches("_err").to_owned())
+            let name = header[c].rsplit_once("_err").map_or(header[c], |(n, _)| n);
+            (c, name.to_owned())
         }
     };
     let mut points = Vec::new();
     for (n, line) in lines.enumerate() {
+        // The supervisor's transitions and parameter sets are comment lines.
+        if line.starts_with('#') {
+            continue;
+        }
         let f: Vec<&str> = line.split(',').collect();
         let parse = |i: usize| -> Result<f64, Box<dyn Error>> {
             Ok(f.get(i)

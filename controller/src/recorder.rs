@@ -327,10 +327,21 @@ struct Csv {
 impl Csv {
     fn new(mut out: BufWriter<File>, layout: &Layout) -> std::io::Result<Self> {
         write!(out, "seq,cycle,t_s")?;
+        // Units in the names, as `t_s` and the `_ns` columns have them (`joint1_err_rad`,
+        // `x_cmd_V`); without units given (a library user's layout), the bare names.
+        let (p, c) = (
+            csv_unit(&layout.position_unit),
+            csv_unit(&layout.command_unit),
+        );
+        let acc = if p.is_empty() {
+            String::new()
+        } else {
+            format!("{p}_s2")
+        };
         for name in &layout.axis_names {
             write!(
                 out,
-                ",{name}_ref,{name}_pos,{name}_err,{name}_cmd,{name}_eps_hat"
+                ",{name}_ref{p},{name}_pos{p},{name}_err{p},{name}_cmd{c},{name}_eps_hat{acc}"
             )?;
         }
         if layout.timing {
@@ -342,6 +353,16 @@ impl Csv {
             axes: layout.axis_names.len(),
             timing: layout.timing,
         })
+    }
+}
+
+/// A unit as a column-name suffix: `_rad`, `_m`, `_Nm`, `_V`; empty for none.
+fn csv_unit(unit: &str) -> String {
+    let ascii: String = unit.chars().filter(char::is_ascii_alphanumeric).collect();
+    if ascii.is_empty() {
+        ascii
+    } else {
+        format!("_{ascii}")
     }
 }
 
