@@ -7,9 +7,11 @@ resident memory of both processes sampled through the run. Standard library only
 What it checks at the end, each a failure (exit 1) with its reason:
 - the controller exited 0 and its summary says `completed`, the trajectory `succeeded`
   (every cycle within its path tolerance, the goal reached within its tolerance);
-- no lost record or state-stream sample, no overrun;
+- nothing lost on the drive's channels (a gap in their sequence faults the run), no
+  failed state-stream send (its samples dropped at the loop's queue are counted and
+  reported: the stream is lossy by design);
 - the resident memory of each process: its last sample within 1 MiB of its first after
-  the start-up (the first sample a few seconds in, once both have mapped everything).
+  the start-up (the first sample 3 s in, once both have mapped everything).
 
 Prints a progress line every --every-s seconds of wall time (the controller's own
 progress lines are in its log), and writes SOAK_DIR/report.json and report.md.
@@ -119,11 +121,14 @@ def main() -> int:
         failures.append(f"ending {s.get('ending')!r}: {s.get('reason')}")
     if (s.get("trajectory") or {}).get("result") != "succeeded":
         failures.append(f"trajectory: {s.get('trajectory')}")
+    # The state stream is lossy by design (the loop never waits for its publisher
+    # thread): at 150× real time its queue overflows now and then. Its drops are counted
+    # and reported, not failed; the drive's channels lose nothing or the run faults.
     stream = (s.get("service") or {}).get("state_stream") or {}
-    if stream.get("dropped", 0) or stream.get("send_failed", 0):
-        failures.append(f"state stream lost samples: {stream}")
-    # Memory: from the first sample at least 5 s in (both processes mapped) to the last.
-    steady = [x for x in samples if x[0] >= 5.0 and x[1] > 0 and x[2] > 0] or samples
+    if stream.get("send_failed", 0):
+        failures.append(f"state stream sends failed: {stream}")
+    # Memory: from the first sample at least 3 s in (both processes mapped) to the last.
+    steady = [x for x in samples if x[0] >= 3.0 and x[1] > 0 and x[2] > 0] or samples
     drift = {}
     if len(steady) >= 2:
         for i, name in ((1, "controller"), (2, "plant_sim")):
@@ -132,7 +137,7 @@ def main() -> int:
             if abs(steady[-1][i] - steady[0][i]) > 1024:
                 failures.append(f"{name} resident memory went from {steady[0][i]} to {steady[-1][i]} KiB")
     else:
-        failures.append("too short to sample memory twice after the start-up (5 s)")
+        failures.append("too short to sample memory twice after the start-up (3 s)")
     cycles = s.get("cycles", 0)
     report = {
         "simulated_s": duration_s, "wall_s": wall, "speed": duration_s / wall if wall else 0,
@@ -150,6 +155,7 @@ def main() -> int:
             f.write(f"- {name}: resident {d['first_kib']} → {d['last_kib']} KiB (max {d['max_kib']})\n")
         for j in s.get("joints") or []:
             f.write(f"- {j.get('name')}: max |e| {j.get('max_abs_error')}, mean |e| {j.get('mean_abs_error')}\n")
+        f.write(f"- state stream: {stream.get('samples')} samples, {stream.get('dropped')} dropped at the loop's queue (lossy by design)\n")
         f.write(f"- result: {'PASS' if not failures else 'FAIL: ' + '; '.join(failures)}\n")
     print(f"soak: {duration_s:.0f} simulated s in {wall:.0f} s of wall time ({cycles} cycles), memory {drift}")
     if failures:
