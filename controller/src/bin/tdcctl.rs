@@ -525,14 +525,7 @@ fn foxglove(
     let flag = std::sync::Arc::clone(&stop);
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let sample = if interval.is_zero() {
-            monitor.try_next().map_err(|e| e.to_string())?
-        } else {
-            std::thread::sleep(interval);
-            monitor
-                .latest(Duration::from_millis(1))
-                .map_err(|e| e.to_string())?
-        };
+        let sample = paced(&mut monitor, interval)?;
         match sample {
             Some(s) => {
                 last_seen = Instant::now();
@@ -588,6 +581,19 @@ fn line(s: &StateSample, lost: u64) -> String {
         );
     }
     out
+}
+
+/// The next sample at `interval`'s pace: every sample as it comes when zero, else the
+/// newest after sleeping `interval` (the ones before it read and counted).
+fn paced(monitor: &mut StateMonitor, interval: Duration) -> Result<Option<StateSample>, String> {
+    if interval.is_zero() {
+        monitor.try_next().map_err(|e| e.to_string())
+    } else {
+        std::thread::sleep(interval);
+        monitor
+            .latest(Duration::from_millis(1))
+            .map_err(|e| e.to_string())
+    }
 }
 
 fn print(s: &StateSample, lost: u64, as_json: bool) {
@@ -763,10 +769,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
             {
                 Some(s) => {
                     // A serving controller adds its preset, digest, uptime and faults.
-                    let served = ParamClient::open(&config)
+                    let served = param(&config, ParamRequest::STATUS, "")
                         .ok()
-                        .filter(ParamClient::server_present)
-                        .and_then(|_| param(&config, ParamRequest::STATUS, "").ok())
                         .and_then(|r| serde_json::from_str::<serde_json::Value>(r.text()).ok());
                     #[allow(clippy::print_stdout)]
                     if cli.json {
@@ -803,12 +807,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
                 }
                 // No session runs (a fault ended it): a serving controller still
                 // answers its status.
-                None => match ParamClient::open(&config)
-                    .ok()
-                    .filter(ParamClient::server_present)
-                    .map(|_| param(&config, ParamRequest::STATUS, ""))
-                {
-                    Some(Ok(r)) => {
+                None => match param(&config, ParamRequest::STATUS, "") {
+                    Ok(r) => {
                         #[allow(clippy::print_stdout)]
                         if cli.json {
                             println!("{}", r.text());
@@ -824,7 +824,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
                         }
                         Ok(0)
                     }
-                    _ => Err(format!(
+                    Err(_) => Err(format!(
                         "no controller published its state on service prefix {} within \
                          {timeout_s} s",
                         cli.service_prefix
@@ -847,14 +847,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
             let mut last_seen = Instant::now();
             let mut any = false;
             loop {
-                let sample = if interval.is_zero() {
-                    monitor.try_next().map_err(|e| e.to_string())?
-                } else {
-                    std::thread::sleep(interval);
-                    monitor
-                        .latest(Duration::from_millis(1))
-                        .map_err(|e| e.to_string())?
-                };
+                let sample = paced(&mut monitor, interval)?;
                 match sample {
                     Some(s) => {
                         any = true;
