@@ -16,6 +16,95 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use hal::DriveBackend;
 
+/// What a serving controller needs of its controller between sessions: the connected
+/// one whose session a fault ended, or, after an enable whose handshake failed, the
+/// [`Detached`] parts it left.
+pub trait Idle {
+    fn supervisor(&self) -> &crate::supervisor::Supervisor;
+    fn cycles(&self) -> u64;
+    fn now_s(&self) -> f64;
+    fn last_reference(&self) -> Reference;
+    fn reset(&mut self) -> Result<(), crate::supervisor::Refused>;
+    fn retune(&mut self, params: &config::ControllerParams);
+}
+
+impl<B: DriveBackend> Idle for Controller<B> {
+    fn supervisor(&self) -> &crate::supervisor::Supervisor {
+        Controller::supervisor(self)
+    }
+    fn cycles(&self) -> u64 {
+        Controller::cycles(self)
+    }
+    fn now_s(&self) -> f64 {
+        Controller::now_s(self)
+    }
+    fn last_reference(&self) -> Reference {
+        Controller::last_reference(self)
+    }
+    fn reset(&mut self) -> Result<(), crate::supervisor::Refused> {
+        Controller::reset(self)
+    }
+    fn retune(&mut self, params: &config::ControllerParams) {
+        Controller::retune(self, params);
+    }
+}
+
+/// A serving controller with no drive session: an enable's new handshake failed (the
+/// drive gone, or refusing). Faulted with [`Cause::SessionRefused`](crate::supervisor::Cause::SessionRefused)
+/// until a reset; the next enable tries again. The parameters set meanwhile are kept by
+/// the [`CommandPort`] and applied to the next session.
+#[derive(Debug, Clone, Copy)]
+pub struct Detached {
+    supervisor: crate::supervisor::Supervisor,
+    cycle: u64,
+    period_s: f64,
+    reference: Reference,
+}
+
+impl Detached {
+    /// From the ended session's supervisor, last period and reference.
+    pub fn new(
+        mut supervisor: crate::supervisor::Supervisor,
+        cycle: u64,
+        period_s: f64,
+        reference: Reference,
+    ) -> Self {
+        let t = cycle as f64 * period_s;
+        supervisor.fault(crate::supervisor::Cause::SessionRefused, cycle, t);
+        Self {
+            supervisor,
+            cycle,
+            period_s,
+            reference,
+        }
+    }
+
+    /// The next transition not yet handed to the recorder.
+    pub fn pop_transition(&mut self) -> Option<crate::supervisor::Transition> {
+        self.supervisor.pop_new()
+    }
+}
+
+impl Idle for Detached {
+    fn supervisor(&self) -> &crate::supervisor::Supervisor {
+        &self.supervisor
+    }
+    fn cycles(&self) -> u64 {
+        self.cycle
+    }
+    fn now_s(&self) -> f64 {
+        self.cycle as f64 * self.period_s
+    }
+    fn last_reference(&self) -> Reference {
+        self.reference
+    }
+    fn reset(&mut self) -> Result<(), crate::supervisor::Refused> {
+        let t = self.now_s();
+        self.supervisor.reset(self.cycle, t)
+    }
+    fn retune(&mut self, _: &config::ControllerParams) {}
+}
+
 /// A command for the loop, with the command thread's id for it.
 // Fixed-size in the queue: boxing the parameters would free on the loop.
 #[allow(clippy::large_enum_variant)]
@@ -91,6 +180,8 @@ pub enum Event {
     Ended {
         id: u64,
         why: String,
+        /// The period the session ended at.
+        cycle: u64,
     },
     /// A plan the loop no longer uses: freed by the command thread.
     Done(Box<Plan>),
@@ -112,8 +203,9 @@ pub struct LoopStatus {
     pub exchange_ns: u64,
 }
 
-/// A plan built from a reference more than this many periods old is refused: the loop
-/// would begin it from a state too far from the one it was checked from.
+/// A plan built from a reference more than this many periods old is refused, unless the
+/// reference has not moved since (a hold): the loop would begin it from a state too far
+/// from the one it was checked from.
 pub const STALE: u64 = 50;
 
 /// The loop's end.
@@ -236,9 +328,14 @@ impl CommandPort {
     fn take<B: DriveBackend>(&mut self, ctl: &mut Controller<B>, command: Command) {
         let cycle = ctl.cycles();
         match command {
-            // (A plan built in an earlier session, from where that one ended, is stale too.)
+            // Stale: built more than STALE periods ago from a reference that has moved
+            // since (the loop would begin it from a state too far from the one it was
+            // checked from; a hold's reference does not move). A plan built in an
+            // earlier session is stale too.
             Command::Follow { id, plan, built_at }
-                if cycle.saturating_sub(built_at) > STALE || built_at > cycle =>
+                if built_at > cycle
+                    || (cycle.saturating_sub(built_at) > STALE
+                        && !ctl.continues_from(plan.start())) =>
             {
                 self.send(Event::Refused {
                     id,
@@ -305,17 +402,17 @@ impl CommandPort {
     /// state, ends the goals still open with the cause, and takes one command (polled by
     /// the caller). Returns the id of an enable to carry out: the caller opens a new
     /// session and then calls [`session_started`](Self::session_started). Off the loop.
-    pub fn between<B: DriveBackend>(
-        &mut self,
-        ctl: &mut Controller<B>,
-        estop: bool,
-    ) -> Option<u64> {
+    pub fn between(&mut self, ctl: &mut impl Idle, estop: bool) -> Option<u64> {
         let why = || match ctl.supervisor().latched() {
             Some(c) => format!("the session ended: {c}"),
             None => "the session ended".to_owned(),
         };
         for id in [self.goal.take(), self.halt.take()].into_iter().flatten() {
-            self.send(Event::Ended { id, why: why() });
+            self.send(Event::Ended {
+                id,
+                why: why(),
+                cycle: ctl.cycles(),
+            });
         }
         self.streaming.store(false, Ordering::Relaxed);
         let _ = self.reference.push(LoopStatus {

@@ -624,6 +624,17 @@ impl<B: DriveBackend> Controller<B> {
         Ok((old, preempted))
     }
 
+    /// Whether the reference the next cycle would follow is still `start`, exactly (in
+    /// position, velocity and acceleration): a plan built and checked from it then
+    /// holds however long ago that was (a hold does not move its reference).
+    pub fn continues_from(&self, start: &Reference) -> bool {
+        let next = self.source_at(self.cycle);
+        let n = self.axes;
+        next.pos[..n] == start.pos[..n]
+            && next.vel[..n] == start.vel[..n]
+            && next.acc[..n] == start.acc[..n]
+    }
+
     /// Whether a goal may begin now: serving, enabled, no controlled stop under way.
     fn taking_goals(&self) -> Result<(), NotNow> {
         if !self.serving {

@@ -535,7 +535,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                         }
                         std::thread::sleep(std::time::Duration::from_millis(2));
                     }
-                    if let Some(id) = enable {
+                    if let Some(mut id) = enable {
                         // The ended session's ports go first: the new one opens the same.
                         let ended_at = ctl.cycles();
                         let ended = LoopResult {
@@ -548,28 +548,65 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                             goal: ctl.goal(),
                             service: None,
                         };
+                        let reference = ctl.last_reference();
                         drop(ctl);
-                        let next = open_backend(&preset, startup_timeout, &mut keep_waiting)
-                            .and_then(|b| Controller::connect(&preset, b).map_err(AppError::from));
-                        match next {
-                            Ok(c) => {
-                                ctl = c;
-                                tracing::info!(drive = %ctl.drive(), "session agreed (enabled)");
-                                ctl.resume_at(ended_at);
-                                ctl.serve();
-                                sessions += 1;
-                                port.session_started(&mut ctl, id);
-                                continue;
-                            }
-                            Err(e) => {
-                                port.session_failed(id, e.to_string());
-                                return Ok(LoopResult {
-                                    sink,
-                                    timing,
-                                    ..ended
+                        // Until a handshake succeeds: a failed one leaves the service up,
+                        // faulted (`SessionRefused`), taking resets, sets and enables.
+                        let mut detached: Option<controller::command::Detached> = None;
+                        loop {
+                            let next = open_backend(&preset, startup_timeout, &mut keep_waiting)
+                                .and_then(|b| {
+                                    Controller::connect(&preset, b).map_err(AppError::from)
                                 });
+                            match next {
+                                Ok(c) => {
+                                    ctl = c;
+                                    tracing::info!(drive = %ctl.drive(), "session agreed (enabled)");
+                                    ctl.resume_at(ended_at);
+                                    ctl.serve();
+                                    sessions += 1;
+                                    port.session_started(&mut ctl, id);
+                                    break;
+                                }
+                                Err(e) => {
+                                    tracing::warn!(error = %e, "enable: no new session");
+                                    port.session_failed(id, e.to_string());
+                                    let d = detached.get_or_insert_with(|| {
+                                        controller::command::Detached::new(
+                                            ended.supervisor,
+                                            ended_at,
+                                            preset.controller.period_s,
+                                            reference,
+                                        )
+                                    });
+                                    let mut again = None;
+                                    while again.is_none() && !stop.load(Ordering::Relaxed) {
+                                        again = port.between(d, loop_estop.load(Ordering::Relaxed));
+                                        if let Some(s) = sink.as_mut() {
+                                            if let Some(note) = port.take_note() {
+                                                s.push_note(&note);
+                                            }
+                                            while let Some(t) = d.pop_transition() {
+                                                s.push_transition(&t);
+                                            }
+                                        }
+                                        std::thread::sleep(std::time::Duration::from_millis(2));
+                                    }
+                                    match again {
+                                        Some(next_id) => id = next_id,
+                                        None => {
+                                            return Ok(LoopResult {
+                                                sink,
+                                                timing,
+                                                supervisor: *controller::command::Idle::supervisor(d),
+                                                ..ended
+                                            });
+                                        }
+                                    }
+                                }
                             }
                         }
+                        continue;
                     }
                 }
                 break (ending, stop_error);

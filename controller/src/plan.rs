@@ -56,6 +56,8 @@ pub struct Plan {
     segments: Vec<Segment>,
     axes: usize,
     end: [f64; MAX_AXES],
+    /// The reference it was built (and checked) from.
+    start: Reference,
 }
 
 /// The quintic from (p0, v0, a0) to (p1, v1, a1) over `h` seconds.
@@ -209,6 +211,7 @@ impl Plan {
                 segments: Vec::new(),
                 axes,
                 end,
+                start: *start,
             });
         }
         let times: Vec<f64> = pts.iter().map(|p| p.t_s).collect();
@@ -260,6 +263,7 @@ impl Plan {
             segments,
             axes,
             end,
+            start: *start,
         })
     }
 
@@ -278,6 +282,7 @@ impl Plan {
             segments: Vec::new(),
             axes,
             end,
+            start: *start,
         }
     }
 
@@ -299,6 +304,11 @@ impl Plan {
             let a1 = 2.0 * c[2] + h * (6.0 * c[3] + h * (12.0 * c[4] + h * 20.0 * c[5]));
             first.c[i] = quintic(start.pos[i], start.vel[i], start.acc[i], p1, v1, a1, h);
         }
+    }
+
+    /// The reference it was built and checked from.
+    pub fn start(&self) -> &Reference {
+        &self.start
     }
 
     /// When the last waypoint is reached, s from the start.

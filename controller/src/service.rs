@@ -463,7 +463,7 @@ impl Worker {
                     continue;
                 }
                 Event::Refusal { id, why } => (id, GoalResponse::REFUSED, 0, why),
-                Event::Ended { id, why } => (id, GoalResponse::ABORTED, 0, why),
+                Event::Ended { id, why, cycle } => (id, GoalResponse::ABORTED, cycle, why),
                 Event::Accepted { id, cycle } => (id, GoalResponse::ACCEPTED, cycle, String::new()),
                 Event::Refused { id, why } => (id, GoalResponse::REFUSED, 0, why.to_string()),
                 Event::Succeeded { id, cycle } => {

@@ -103,6 +103,9 @@ pub enum Cause {
     Overrun { late_ns: u64 },
     /// An explicit reset of a latched fault.
     Reset,
+    /// A serving controller's enable could not open a new session: the drive gone or
+    /// refusing the handshake (the enable's answer says why).
+    SessionRefused,
 }
 
 impl core::fmt::Display for Cause {
@@ -127,6 +130,9 @@ impl core::fmt::Display for Cause {
             Self::RecordingFailed => f.write_str("the recording could not be written"),
             Self::Overrun { late_ns } => write!(f, "overrun by {late_ns} ns"),
             Self::Reset => f.write_str("reset"),
+            Self::SessionRefused => f.write_str(
+                "an enable could not open a new session (its answer says why): reset, then enable again",
+            ),
         }
     }
 }

@@ -55,6 +55,10 @@ pub struct SimPlant {
     faults: FaultSchedule,
     /// Counts held by a frozen encoder, per axis, while its window lasts.
     frozen: [Option<u32>; MAX_AXES],
+    /// Drive time of the last `configure` (a new session: the drive's fault reset). A
+    /// transient device error (one with a duration) that began before it is over, as
+    /// a real drive's fault reset clears a transient encoder error.
+    reset_at_ns: u64,
 }
 
 /// Why a preset cannot be simulated.
@@ -120,6 +124,7 @@ impl SimPlant {
             output: [0.0; MAX_AXES],
             faults: p.faults,
             frozen: [None; MAX_AXES],
+            reset_at_ns: 0,
         })
     }
 
@@ -275,6 +280,7 @@ impl DriveDevice for SimPlant {
             ));
         }
         self.output = [0.0; MAX_AXES];
+        self.reset_at_ns = self.time_ns;
         Ok(())
     }
 
@@ -302,7 +308,8 @@ impl DriveDevice for SimPlant {
         self.run_to(at_ns);
         let t = self.time_ns;
         for f in self.faults.iter() {
-            if f.kind == FaultKind::DeviceError && f.active(t) {
+            let cleared = f.duration_ns != u64::MAX && f.at_ns < self.reset_at_ns;
+            if f.kind == FaultKind::DeviceError && f.active(t) && !cleared {
                 return Err(
                     DeviceError::new(DeviceErrorKind::Encoder, "injected read failure")
                         .on_axis(f.axis),

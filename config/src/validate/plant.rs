@@ -407,14 +407,16 @@ fn faults(
     }
     for (n, f) in raw.iter().enumerate() {
         let key = |k: &str| format!("plant.fault[{n}].{k}");
-        // Which of the optional keys this kind takes.
+        // Which of the optional keys this kind takes (a device error lasts for good
+        // unless it is given a duration: a transient read failure).
         let (needs_duration, counts, value, delay) = match f.kind.as_str() {
             "encoder_jump" => (false, true, false, false),
             "encoder_frozen" | "feedback_dropped" => (true, false, false, false),
             "noise_burst" => (true, true, false, false),
             "torque_step" => (true, false, true, false),
             "feedback_delayed" => (true, false, false, true),
-            "device_error" | "kill" => (false, false, false, false),
+            "device_error" => (f.duration_s.is_some(), false, false, false),
+            "kill" => (false, false, false, false),
             other => {
                 return Err(c.fail(
                     &key("kind"),

@@ -19,6 +19,8 @@
 //! Every command takes `--service-prefix` (default `tdc`) and exits non-zero with the
 //! reason when it cannot do what was asked.
 
+mod soak;
+
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -137,6 +139,38 @@ enum Command {
     Reset,
     /// Enable a disabled controller: a new session with the drive, holding.
     Enable,
+    /// A hardware-free soak: for each preset in turn a serving controller and plant-sim
+    /// over iceoryx2 in lockstep, driven for the simulated duration with random
+    /// trajectories, the laws in turn, parameter sets and injected faults; every check
+    /// named in the report (OUT/report.md, .json, SVG figures). Exit 0 when all held.
+    Soak {
+        /// An embedded preset (repeat for several, run in turn).
+        #[arg(long = "preset", default_value = "faraman-at2", value_parser = clap::builder::PossibleValuesParser::new(config::EMBEDDED.map(|(n, _)| n)))]
+        presets: Vec<String>,
+        /// Simulated hours per preset.
+        #[arg(long, conflicts_with = "minutes")]
+        hours: Option<f64>,
+        /// Simulated minutes per preset (default 10).
+        #[arg(long)]
+        minutes: Option<f64>,
+        /// Seed of the trajectories, the parameter changes and the fault schedule.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Faults injected per preset (at most 8), spread over the run, kinds in turn:
+        /// torque step, encoder jump, noise burst, device error.
+        #[arg(long, default_value_t = 8)]
+        faults: usize,
+        /// Folder of the report.
+        #[arg(long, default_value = "out/soak")]
+        out: std::path::PathBuf,
+        /// The controller executable (default: next to this one).
+        #[arg(long, value_name = "PATH")]
+        controller: Option<std::path::PathBuf>,
+        /// A progress line every this many seconds when stderr is not a terminal (on
+        /// one: a progress bar).
+        #[arg(long, default_value_t = 10.0)]
+        every_s: f64,
+    },
 }
 
 /// One request to the parameter service and its answer (within 5 s).
@@ -744,6 +778,38 @@ fn run(cli: &Cli) -> Result<u8, String> {
             rate_hz,
             idle_s,
         } => foxglove(&config, bind, *port, *rate_hz, *idle_s),
+        Command::Soak {
+            presets,
+            hours,
+            minutes,
+            seed,
+            faults,
+            out,
+            controller,
+            every_s,
+        } => {
+            let duration_s = match (hours, minutes) {
+                (Some(h), _) => h * 3600.0,
+                (None, Some(m)) => m * 60.0,
+                (None, None) => 600.0,
+            };
+            let controller = match controller {
+                Some(p) => p.clone(),
+                None => std::env::current_exe()
+                    .map_err(|e| format!("cannot find this executable: {e}"))?
+                    .with_file_name("controller"),
+            };
+            soak::run(&soak::Args {
+                presets: presets.clone(),
+                duration_s,
+                seed: *seed,
+                faults: *faults,
+                out: out.clone(),
+                controller,
+                every_s: *every_s,
+                prefix: cli.service_prefix.clone(),
+            })
+        }
         Command::Estop => {
             let n = hal::ipc::estop::raise(&config).map_err(|e| e.to_string())?;
             if n == 0 {
