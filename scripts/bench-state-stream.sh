@@ -6,7 +6,9 @@
 #
 # usage: scripts/bench-state-stream.sh [DURATION_S=20] [BIN_DIR=target/release]
 # MONITOR=foxglove runs three Foxglove bridges (`tdcctl foxglove`, every sample) as
-# the monitors instead of `tdcctl watch`.
+# the monitors instead of `tdcctl watch`, each with a WebSocket client subscribed to
+# /tdc/state (scripts/ws_subscribe.py, in a venv made at target/bench-venv with the
+# `websockets` package), so that every sample is encoded and sent.
 # PIN=1 pins as a deployment would: the controller's loop to CPU 1, plant-sim's to
 # CPU 0, the monitors (taskset) to CPU 1 beside the loop, which they cannot preempt
 # (SCHED_FIFO against their SCHED_OTHER), instead of letting the scheduler spread all.
@@ -18,7 +20,12 @@ duration=${1:-20}
 bin=${2:-target/release}
 out=out/bench-state-stream
 mkdir -p "$out"
-pids=()
+pids=() clients=()
+if [ "${MONITOR:-watch}" = foxglove ]; then
+    venv=target/bench-venv
+    [ -x "$venv/bin/python" ] || python3 -m venv "$venv"
+    "$venv/bin/pip" install --quiet --disable-pip-version-check websockets==15.0.1
+fi
 pin_ctl=() pin_plant=() pin_mon=()
 if [ "${PIN:-0}" = 1 ]; then
     pin_ctl=(--set runtime.cpu=1) pin_plant=(--set runtime.cpu=0) pin_mon=(taskset -c 1)
@@ -36,11 +43,16 @@ for monitors in 0 3; do
         --summary-json "$out/monitors-$monitors.json" > /dev/null 2> "$out/controller-$monitors.log" &
     ctl=$!
     sleep 1
-    for _ in $(seq "$monitors"); do
+    for k in $(seq "$monitors"); do
         if [ "${MONITOR:-watch}" = foxglove ]; then
-            # The Foxglove bridge, every sample (no WebSocket client subscribed).
-            "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" foxglove --port 0 \
+            # The Foxglove bridge, every sample, and a client subscribed to it.
+            port=$((18765 + k))
+            "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" foxglove --port "$port" \
                 --rate-hz 0 --idle-s 3 2>> "$out/monitors-$monitors.log" &
+            pids+=("$!")
+            "${pin_mon[@]}" "$venv/bin/python" scripts/ws_subscribe.py "ws://127.0.0.1:$port" \
+                --seconds "$((duration + 10))" >> "$out/clients-$monitors.log" 2>&1 &
+            clients+=("$!")
         else
             "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" --json watch \
                 --interval-ms "${MONITOR_INTERVAL_MS:-0}" --idle-s 3 \
@@ -51,7 +63,10 @@ for monitors in 0 3; do
     wait "$ctl"
     kill -INT "$plant"; wait "$plant" || true
     for p in "${pids[@]:1}"; do wait "$p" || true; done
+    for p in "${clients[@]}"; do wait "$p" || true; done
+    clients=()
 done
+[ -f "$out/clients-3.log" ] && cat "$out/clients-3.log" && rm -f "$out/clients-3.log"
 python3 - "$out" <<'PY'
 import json, sys
 out = sys.argv[1]

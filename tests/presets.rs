@@ -377,3 +377,52 @@ fn the_deployment_guide_shows_the_unit_files_of_deploy_as_they_are() {
         );
     }
 }
+
+#[test]
+fn the_deploy_units_pass_systemd_analyze_verify_and_a_misspelt_key_would_not() {
+    // `systemd-analyze verify` parses each unit as systemd would: unknown keys, bad
+    // values, missing dependencies and executables are reported. The units name the
+    // binaries where `cargo install --root /usr/local` puts them; here they point at
+    // this build's.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = std::env::temp_dir().join(format!("tdc-units-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let bin = tdc_tests::bins::bin("controller")
+        .parent()
+        .expect("bin dir")
+        .display()
+        .to_string();
+    let verify = |dir: &std::path::Path| {
+        let mut units: Vec<String> = std::fs::read_dir(dir)
+            .expect("dir")
+            .map(|e| e.expect("entry").path().display().to_string())
+            .collect();
+        units.sort();
+        let out = std::process::Command::new("systemd-analyze")
+            .arg("verify")
+            .args(&units)
+            .current_dir(dir)
+            .output()
+            .expect("systemd-analyze (Debian's systemd package; .ci/run installs it)");
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).into_owned()
+                + &String::from_utf8_lossy(&out.stdout),
+        )
+    };
+    for name in ["tdc.service", "tdc-drive.service", "tdc-controller.service"] {
+        let text = std::fs::read_to_string(root.join("deploy").join(name)).expect(name);
+        assert!(text.contains("ExecStart=/usr/local/bin/"), "{name}");
+        std::fs::write(dir.join(name), text.replace("/usr/local/bin", &bin)).expect("copy");
+    }
+    let (ok, said) = verify(&dir);
+    assert!(ok && said.trim().is_empty(), "deploy/: {said}");
+    // The same check finds a misspelt limit.
+    let unit = dir.join("tdc.service");
+    let text = std::fs::read_to_string(&unit).expect("unit");
+    std::fs::write(&unit, text.replace("LimitRTPRIO=80", "LimitRTPRIOO=80")).expect("write");
+    let (_, said) = verify(&dir);
+    assert!(said.contains("LimitRTPRIOO"), "{said}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

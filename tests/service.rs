@@ -157,8 +157,13 @@ struct Serving {
 }
 
 fn serve(name: &str, preset: &str, extra: &[&str]) -> Serving {
+    serve_into(name, preset, extra, "csv")
+}
+
+/// [`serve`], recording to a file of this extension (`csv` or `mcap`).
+fn serve_into(name: &str, preset: &str, extra: &[&str], ext: &str) -> Serving {
     let prefix = unique_prefix(&format!("serve-{name}"));
-    let record = tmp(&format!("serve-{name}.csv"));
+    let record = tmp(&format!("serve-{name}.{ext}"));
     let mut cmd = bins::controller();
     cmd.args([
         "--preset",
@@ -210,6 +215,12 @@ impl Serving {
     /// Ctrl-C: a controlled stop, the drive disabled; then the recording's text, and
     /// nothing left in /dev/shm.
     fn finish_text(self) -> String {
+        let record = self.finish_file();
+        std::fs::read_to_string(&record).expect("recording")
+    }
+
+    /// [`finish_text`](Self::finish_text)'s checks; the recording's path.
+    fn finish_file(self) -> PathBuf {
         self.ctl.signal(bins::SIGINT);
         let (status, _, log) = self.ctl.finish();
         assert_eq!(status.code(), Some(130), "{log}");
@@ -217,7 +228,7 @@ impl Serving {
             shm_files(&IpcConfig::new(&self.prefix).file_prefix()),
             Vec::<String>::new()
         );
-        std::fs::read_to_string(&self.record).expect("recording")
+        self.record
     }
 
     /// [`finish_text`](Self::finish_text), as the (cycle, reference) of axis `axis`.
@@ -816,4 +827,326 @@ fn the_foxglove_bridge_serves_live_state_to_a_websocket_client() {
     let (status, _, log) = bridge.finish();
     assert_eq!(status.code(), Some(0), "{log}");
     let _ = s.finish(0);
+}
+
+#[test]
+fn an_enable_no_drive_answers_leaves_the_service_up_and_a_later_one_opens_a_session() {
+    // The drive is a process of its own here: killed (-9), the session ends; an enable
+    // with no drive to answer is refused with why, and the service stays up, faulted,
+    // answering status; once a drive serves again, reset and enable open a session.
+    let prefix = unique_prefix("serve-no-drive");
+    let plant = || {
+        let mut p = Running::spawn(bins::plant_sim().args([
+            "--preset",
+            "faraman-at2",
+            "--service-prefix",
+            &prefix,
+            "--mode",
+            "realtime",
+            "--watchdog-ms",
+            "2000",
+        ]));
+        p.wait_for_line("serving", PATIENCE);
+        p
+    };
+    let first = plant();
+    let record = tmp("serve-no-drive.csv");
+    let mut ctl = Running::spawn(
+        bins::controller()
+            .args([
+                "--preset",
+                "faraman-at2",
+                "--serve",
+                "--backend",
+                "iceoryx2",
+            ])
+            .args(["--service-prefix", &prefix, "--mode", "realtime"])
+            .args(["--startup-timeout-s", "1"])
+            .args(["--set", "runtime.allow_degraded=true"])
+            .args(["--set", "runtime.feedback_deadline_ms=1000"])
+            .args(["--set", "runtime.watchdog_ms=2000"])
+            .arg("--record")
+            .arg(&record),
+    );
+    ctl.wait_for_line("serving: holding position", PATIENCE);
+    let s = Serving {
+        ctl,
+        prefix: prefix.clone(),
+        record,
+    };
+    first.signal(9);
+    let _ = first.finish();
+    let state = |want: &str| {
+        (0..200).find_map(|_| {
+            let (code, out, _) = s.tdcctl(&["--json", "status"]);
+            let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap_or_default();
+            if code == Some(0) && v["state"] == want {
+                return Some(v);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+            None
+        })
+    };
+    let faulted = state("faulted").expect("the session ends faulted");
+    assert!(
+        faulted["latched"].as_str().unwrap_or("").contains("drive"),
+        "{faulted}"
+    );
+    let (code, _, err) = s.tdcctl(&["reset"]);
+    assert_eq!(code, Some(0), "{err}");
+    let (code, out, err) = s.tdcctl(&["enable"]);
+    assert_eq!(code, Some(1), "no drive answers: {out}{err}");
+    assert!(err.starts_with("refused: "), "{err}");
+    // Still up: faulted with the enable's failure latched, taking sets.
+    let v = state("faulted").expect("the service answers");
+    assert!(
+        v["latched"]
+            .as_str()
+            .unwrap_or("")
+            .contains("an enable could not open a new session"),
+        "{v}"
+    );
+    let (code, _, err) = s.tdcctl(&["set", "controller.law=tdc"]);
+    assert_eq!(code, Some(0), "{err}");
+    let second = plant();
+    for what in ["reset", "enable"] {
+        let (code, out, err) = s.tdcctl(&[what]);
+        assert_eq!(code, Some(0), "{what}: {out}{err}");
+    }
+    assert!(state("enabled").is_some(), "the new session runs");
+    let (code, out, err) = s.tdcctl(&["move", "--to", "0,0.8,3.14", "--duration-s", "1"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert_eq!(result(&out).0, "succeeded", "{out}");
+    s.ctl.signal(bins::SIGINT);
+    let (status, _, log) = s.ctl.finish();
+    assert_eq!(status.code(), Some(130), "{log}");
+    second.signal(bins::SIGINT);
+    let _ = second.finish();
+    let text = std::fs::read_to_string(&s.record).expect("recording");
+    assert!(
+        text.contains("an enable could not open a new session"),
+        "the recording marks the refused enable"
+    );
+    // Nothing left, not even of the drive killed with -9 (its files are cleaned up as
+    // a dead node's by the processes after it).
+    assert_eq!(
+        shm_files(&IpcConfig::new(&prefix).file_prefix()),
+        Vec::<String>::new()
+    );
+}
+
+/// `tdcctl soak ARGS` into `out` through `controller`: its exit code, report and stderr.
+fn soak(
+    args: &[&str],
+    out: &std::path::Path,
+    controller: &std::path::Path,
+) -> (Option<i32>, serde_json::Value, String) {
+    let _ = std::fs::remove_dir_all(out);
+    let o = bins::tdcctl()
+        .args(["--service-prefix", &unique_prefix("soak")])
+        .arg("soak")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .arg("--controller")
+        .arg(controller)
+        .output()
+        .expect("tdcctl soak");
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    let report = std::fs::read_to_string(out.join("report.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    (o.status.code(), report, err)
+}
+
+#[test]
+fn a_soak_of_every_preset_meets_each_injected_fault_and_a_broken_controller_fails_it() {
+    // Every preset for 10 simulated minutes, 4 faults each.
+    let out = tmp("soak");
+    let every = [
+        "--preset",
+        "pendulum",
+        "--preset",
+        "jtm10",
+        "--preset",
+        "faraman-at2",
+        "--minutes",
+        "10",
+        "--faults",
+        "4",
+    ];
+    let (code, report, err) = soak(&every, &out, &bins::bin("controller"));
+    assert_eq!(code, Some(0), "{err}");
+    let runs = report["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 3);
+    for r in runs {
+        let name = r["preset"].as_str().expect("preset");
+        assert!(
+            r["failures"].as_array().is_some_and(Vec::is_empty),
+            "{name}: {r}"
+        );
+        assert!(r["simulated_s"].as_f64() >= Some(600.0), "{name}");
+        // Two of the four faults end a session (encoder jump, device error), each met
+        // within the bound; the soak reset and enabled after each.
+        let faults = r["faults"].as_array().expect("faults");
+        assert_eq!(faults.len(), 4);
+        for f in faults {
+            let at = (f["at_s"].as_f64().expect("at") * 1000.0).round() as i64;
+            match f["ends_with"].as_str() {
+                Some(_) => {
+                    let met = f["met_at_cycle"].as_i64().expect("met");
+                    assert!((met - at).abs() <= 2, "{name}: {f}");
+                }
+                None => assert!(f["met_at_cycle"].is_null(), "{name}: {f}"),
+            }
+        }
+        assert_eq!(r["sessions"], 3, "{name}");
+        assert_eq!(r["summary"]["service"]["sessions"], 3, "{name}");
+        assert!(r["law_switches"].as_u64() >= Some(3), "{name}");
+        assert!(r["refused_as_expected"].as_u64() >= Some(1), "{name}");
+        let t = r["trajectories"].as_u64().expect("trajectories");
+        // Every trajectory but the ones a fault ended succeeded.
+        assert!(
+            r["succeeded"].as_u64().expect("succeeded") + 2 >= t,
+            "{name}: {r}"
+        );
+        assert!(r["stream"]["samples"].as_u64() > Some(1000), "{name}");
+        assert_eq!(r["stream"]["out_of_order"], 0, "{name}");
+        assert!(
+            r["memory"].as_array().is_some_and(|m| m.len() > 8),
+            "{name}"
+        );
+        let svg = std::fs::read_to_string(out.join(format!("errors-{name}.svg"))).expect("svg");
+        assert!(
+            svg.starts_with("<svg") && svg.contains("polyline"),
+            "{name}"
+        );
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(md.contains("Result: **PASS**"), "{md}");
+    // A soak through a controller whose path tolerance no motion meets: the
+    // trajectories abort and the soak says so.
+    let wrapper = tmp("tight-controller.sh");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/sh\nexec {} \"$@\" --set controller.joint.0.path_tolerance=1e-9\n",
+            bins::bin("controller").display()
+        ),
+    )
+    .expect("wrapper");
+    std::process::Command::new("chmod")
+        .args(["+x", wrapper.to_str().expect("path")])
+        .status()
+        .expect("chmod");
+    let short = ["--preset", "pendulum", "--minutes", "1", "--faults", "0"];
+    let (code, report, err) = soak(&short, &tmp("soak-tight"), &wrapper);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("FAIL: pendulum: trajectory"), "{err}");
+    assert!(err.contains("aborted"), "{err}");
+    assert!(
+        !report["runs"][0]["failures"]
+            .as_array()
+            .expect("failures")
+            .is_empty()
+    );
+}
+
+#[test]
+fn a_replay_of_a_served_recording_gives_its_commands_bit_for_bit_and_a_retune_differs() {
+    // A real-time serving run recorded to MCAP: two moves, the law and a gain set
+    // online between them, a session ended by a fault and a new one enabled. The replay
+    // from the recording alone (its preset, its inputs, its online sets) gives every
+    // recorded command exactly; with a gain overridden, different ones.
+    let s = serve_into("replay", "faraman-at2", &[], "mcap");
+    let go = |to: &str| {
+        let (code, out, err) = s.tdcctl(&["move", "--to", to, "--duration-s", "1"]);
+        assert_eq!(code, Some(0), "{out}{err}");
+        assert_eq!(result(&out).0, "succeeded", "{out}");
+    };
+    go("0.02,0.8,3.12");
+    for set in [
+        "controller.law=tdc",
+        "controller.joint.1.natural_frequency_rad_s=12",
+    ] {
+        let (code, _, err) = s.tdcctl(&["set", set]);
+        assert_eq!(code, Some(0), "{err}");
+    }
+    go("0,0.7853981633974483,3.141592653589793");
+    let (code, _, err) = s.tdcctl(&["set", "controller.joint.1.following_error_max=1e-7"]);
+    assert_eq!(code, Some(0), "{err}");
+    let faulted = (0..100).any(|_| {
+        std::thread::sleep(Duration::from_millis(50));
+        s.status()["state"] == "faulted"
+    });
+    assert!(faulted);
+    for cmd in [
+        &["set", "controller.joint.1.following_error_max=0.05"][..],
+        &["set", "controller.law=tdcge"][..],
+        &["reset"][..],
+        &["enable"][..],
+    ] {
+        let (code, out, err) = s.tdcctl(cmd);
+        assert_eq!(code, Some(0), "{cmd:?}: {out}{err}");
+    }
+    go("0.02,0.8,3.12");
+    let record = s.finish_file();
+    let replay = |extra: &[&str]| {
+        let out = bins::tdcctl()
+            .arg("replay")
+            .arg(&record)
+            .args(extra)
+            .output()
+            .expect("tdcctl replay");
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned()
+                + &String::from_utf8_lossy(&out.stderr),
+        )
+    };
+    let (code, said) = replay(&[]);
+    assert_eq!(code, Some(0), "{said}");
+    let count = |what: &str| -> (u64, u64) {
+        let line = said
+            .lines()
+            .find(|l| l.contains(what))
+            .unwrap_or_else(|| panic!("{what}: {said}"));
+        let n: Vec<u64> = line
+            .split_whitespace()
+            .filter_map(|w| w.parse().ok())
+            .collect();
+        (n[0], n[1])
+    };
+    let (same, cycles) = count("commands identical");
+    assert!(cycles > 2000, "{said}");
+    assert_eq!(same, cycles, "every command, bit for bit: {said}");
+    let (agree, decoded) = count("positions decoded");
+    assert_eq!(agree, decoded, "{said}");
+    assert!(said.contains(", 2 sessions, "), "{said}");
+    assert!(said.contains("online sets"), "{said}");
+    // Re-tuned: the shoulder's K_GE raised.
+    let (code, said) = replay(&["--set", "controller.joint.1.k_ge_per_s=200"]);
+    assert_eq!(code, Some(0), "{said}");
+    let (same, _) = {
+        let line = said
+            .lines()
+            .find(|l| l.contains("commands identical"))
+            .expect("line");
+        let n: Vec<u64> = line
+            .split_whitespace()
+            .filter_map(|w| w.parse().ok())
+            .collect();
+        (n[0], n[1])
+    };
+    assert!(same < cycles / 2, "{said}");
+    let shoulder = said
+        .lines()
+        .find(|l| l.starts_with("shoulder:"))
+        .expect("shoulder");
+    assert!(!shoulder.contains("max |Δu| 0.000000e0"), "{shoulder}");
+    // A bad override is refused by name.
+    let (code, said) = replay(&["--set", "controller.joint.1.k_ge_per_s=-3"]);
+    assert_ne!(code, Some(0));
+    assert!(said.contains("k_ge_per_s") && said.contains("-3"), "{said}");
 }

@@ -174,7 +174,16 @@ impl Tunable {
                 key.trim()
             )));
         }
-        let mut overrides = self.overrides.clone();
+        // One override per key: a set supersedes every earlier override of the same key
+        // (which it would anyway, applied after them), so that a long-running service's
+        // overrides stay as many as the keys ever set, not the sets made.
+        let same = |o: &String| o.split_once('=').is_some_and(|(k, _)| parts(k) == p);
+        let mut overrides: Vec<String> = self
+            .overrides
+            .iter()
+            .filter(|o| !same(o))
+            .cloned()
+            .collect();
         overrides.push(arg.to_owned());
         let preset = crate::load(&self.source, &overrides)?;
         let (old, new) = (&self.preset, &preset);
@@ -263,5 +272,46 @@ mod tests {
         assert!(e.contains("`controller.nope` is not a key"), "{e}");
         let e = t.get("controller.joint.9.mbar").unwrap_err().to_string();
         assert!(e.contains("joint index 0 to 2"), "{e}");
+    }
+
+    #[test]
+    fn sets_of_one_key_keep_one_override_and_the_same_preset() {
+        // A service set 10 000 times holds one override per key, not per set; the
+        // effective preset is what applying every set in turn gives.
+        let mut t = Tunable::new(
+            Source::embedded("faraman-at2").unwrap(),
+            vec!["controller.joint.2.mbar=0.3".into()],
+        )
+        .unwrap();
+        for k in 0..10_000 {
+            let w = 9.0 + f64::from(k % 7);
+            t.set(&format!("controller.joint.1.natural_frequency_rad_s={w}"))
+                .unwrap();
+            if k % 3 == 0 {
+                t.set("controller.law=tdc").unwrap();
+            }
+        }
+        t.set("controller.joint[1].natural_frequency_rad_s=11")
+            .unwrap();
+        assert_eq!(t.sets(), 10_001 + 3_334);
+        assert_eq!(
+            t.overrides(),
+            [
+                "controller.joint.2.mbar=0.3",
+                "controller.law=tdc",
+                "controller.joint[1].natural_frequency_rad_s=11"
+            ]
+        );
+        let all = crate::load(
+            &Source::embedded("faraman-at2").unwrap(),
+            &[
+                "controller.joint.2.mbar=0.3".into(),
+                "controller.joint.1.natural_frequency_rad_s=15".into(),
+                "controller.law=tdc".into(),
+                "controller.joint.1.natural_frequency_rad_s=11".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(*t.preset(), all);
     }
 }

@@ -57,6 +57,9 @@ pub struct CycleRecord {
     pub cycle: u64,
     pub t_s: f64,
     pub reference: [f64; MAX_AXES],
+    /// The reference's velocity θ̇d(k) and acceleration θ̈d(k), for a replay of the law.
+    pub reference_vel: [f64; MAX_AXES],
+    pub reference_acc: [f64; MAX_AXES],
     pub position: [f64; MAX_AXES],
     pub error: [f64; MAX_AXES],
     pub command: [f64; MAX_AXES],
@@ -997,6 +1000,8 @@ impl<B: DriveBackend> Controller<B> {
             cycle: self.cycle,
             t_s: t,
             reference: reference.pos,
+            reference_vel: reference.vel,
+            reference_acc: reference.acc,
             position: self.position,
             error: out.error,
             command: out.command,
@@ -1089,8 +1094,18 @@ impl<B: DriveBackend> Controller<B> {
             Some(last) => (self.cycle * self.period_ns).max(last + self.period_ns),
             None => self.cycle * self.period_ns,
         };
+        self.last_stamp = Some(stamp);
         let cmd = DriveCommand::zeroed(self.seq, stamp, self.mode, self.axes);
         self.backend.exchange(&cmd).map(|_| ())
+    }
+
+    /// The period a next session goes on from ([`resume_at`](Self::resume_at)): the one
+    /// after the last command sent (the disabling one, after [`stop`](Self::stop)),
+    /// which is where the drive's time stands (it read for that period), so that the
+    /// controller's period count and the drive's time stay one across sessions.
+    pub fn next_session_cycle(&self) -> u64 {
+        self.last_stamp
+            .map_or(self.cycle, |s| (s / self.period_ns + 1).max(self.cycle))
     }
 }
 

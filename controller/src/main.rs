@@ -537,7 +537,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                     }
                     if let Some(mut id) = enable {
                         // The ended session's ports go first: the new one opens the same.
-                        let ended_at = ctl.cycles();
+                        let ended_at = ctl.next_session_cycle();
                         let ended = LoopResult {
                             stats: *ctl.stats(),
                             sink: None,

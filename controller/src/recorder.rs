@@ -469,6 +469,14 @@ impl Mcap {
         let mut joint_props = serde_json::Map::new();
         for (key, what) in [
             ("ref", format!("the reference θd(k), {pos_unit}")),
+            (
+                "ref_vel",
+                format!("the reference's velocity θ̇d(k), {pos_unit}/s"),
+            ),
+            (
+                "ref_acc",
+                format!("the reference's acceleration θ̈d(k), {pos_unit}/s²"),
+            ),
             ("pos", format!("the measured position θ(k), {pos_unit}")),
             ("err", format!("the tracking error θd − θ, {pos_unit}")),
             ("cmd", format!("the command u(k) sent, {cmd_unit}")),
@@ -481,7 +489,7 @@ impl Mcap {
         }
         let joint = serde_json::json!({
             "type": "object", "properties": joint_props,
-            "required": ["ref", "pos", "err", "cmd", "eps_hat"]
+            "required": ["ref", "ref_vel", "ref_acc", "pos", "err", "cmd", "eps_hat"]
         });
         let mut joints = serde_json::Map::new();
         for name in &layout.axis_names {
@@ -645,7 +653,8 @@ impl RowWriter for Mcap {
             joints.insert(
                 name.clone(),
                 serde_json::json!({
-                    "ref": r.reference[i], "pos": r.position[i], "err": r.error[i],
+                    "ref": r.reference[i], "ref_vel": r.reference_vel[i],
+                    "ref_acc": r.reference_acc[i], "pos": r.position[i], "err": r.error[i],
                     "cmd": r.command[i], "eps_hat": r.eps_hat[i]
                 }),
             );

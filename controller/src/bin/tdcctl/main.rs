@@ -19,6 +19,7 @@
 //! Every command takes `--service-prefix` (default `tdc`) and exits non-zero with the
 //! reason when it cannot do what was asked.
 
+mod replay;
 mod soak;
 
 use std::process::ExitCode;
@@ -139,6 +140,23 @@ enum Command {
     Reset,
     /// Enable a disabled controller: a new session with the drive, holding.
     Enable,
+    /// Run the law offline over a recording's inputs (an MCAP file of this controller's:
+    /// the reference, the measured positions and raw counts, the preset attached, the
+    /// online sets), with --set overrides on top, for re-tuning on hardware logs. Prints
+    /// per joint the largest difference to the recorded command and the chattering of
+    /// both; without overrides the commands are the recording's bit for bit.
+    Replay {
+        file: std::path::PathBuf,
+        /// Override a preset key for the replay (e.g. controller.joint.0.k_ge_per_s=80).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// The law to replay (overrides controller.law).
+        #[arg(long, value_parser = ["tdc", "tdcsa", "tdcge"])]
+        law: Option<String>,
+        /// Write both commands per cycle to this CSV.
+        #[arg(long, value_name = "FILE.csv")]
+        out: Option<std::path::PathBuf>,
+    },
     /// A hardware-free soak: for each preset in turn a serving controller and plant-sim
     /// over iceoryx2 in lockstep, driven for the simulated duration with random
     /// trajectories, the laws in turn, parameter sets and injected faults; every check
@@ -778,6 +796,18 @@ fn run(cli: &Cli) -> Result<u8, String> {
             rate_hz,
             idle_s,
         } => foxglove(&config, bind, *port, *rate_hz, *idle_s),
+        Command::Replay {
+            file,
+            overrides,
+            law,
+            out,
+        } => {
+            let mut all = overrides.clone();
+            if let Some(l) = law {
+                all.push(config::string_override("controller.law", l));
+            }
+            replay::run(file, &all, out.as_deref())
+        }
         Command::Soak {
             presets,
             hours,

@@ -330,8 +330,10 @@ fn read_stream(
                 _ => break,
             }
         }
+        // Paced: the pair needs both cores more than the soak needs every sample (the
+        // stream is lossy by design; the ones read are checked).
+        std::thread::sleep(Duration::from_millis(2));
         if batch.is_empty() {
-            std::thread::sleep(Duration::from_micros(500));
             continue;
         }
         let mut c = check
@@ -487,6 +489,16 @@ fn run_preset(
     if !faults.is_empty() {
         let tables: Vec<&str> = faults.iter().map(|f| f.table.as_str()).collect();
         cmd.args(["--set", &format!("plant.fault=[{}]", tables.join(", "))]);
+    }
+    // If the soak dies (kill -9), its controller is told to stop (a controlled stop,
+    // then plant-sim stopped): no pair is left serving.
+    // SAFETY: prctl(2) in the child before exec, async-signal-safe.
+    unsafe {
+        use std::os::unix::process::CommandExt as _;
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGINT);
+            Ok(())
+        });
     }
     let child = cmd
         .spawn()

@@ -1,0 +1,244 @@
+//! `tdcctl replay REC.mcap [--set KEY=VALUE]…`: runs a law offline over a recording's
+//! inputs, for re-tuning on hardware logs. A recording holds per cycle what the law was
+//! given: the reference θd, θ̇d, θ̈d and the measured position θ(k) (and the drive's raw
+//! counts of θ(k+1), from which the next θ is decoded here, as the controller does);
+//! its attachment holds the effective preset, and `/tdc/parameters` the sets made
+//! online. The replay starts from that preset, applies the given `--set` overrides on
+//! top, applies the online sets at the cycles they were taken, restarts the law where a
+//! session began (`seq` 1) and resynchronises it where periods were skipped, and steps
+//! it cycle by cycle. Without overrides it must give the recorded commands bit for bit;
+//! with them, what the re-tuned law would have commanded for the same motion (open
+//! loop: the plant's answer to the new command is not known).
+//!
+//! It prints per joint the largest |Δu| against the recording and the chattering of
+//! both (total variation of the command per second), and with `--out` writes a CSV of
+//! both commands per cycle.
+
+use std::io::Write as _;
+use std::path::Path;
+
+use controller::law::{Reference, TdcLaw};
+use hal::MAX_AXES;
+
+/// One cycle's inputs and recorded output.
+struct Row {
+    seq: u64,
+    cycle: u64,
+    t_s: f64,
+    reference: Reference,
+    position: [f64; MAX_AXES],
+    command: [f64; MAX_AXES],
+    counts: [u32; MAX_AXES],
+}
+
+fn f(v: &serde_json::Value, what: &str) -> Result<f64, String> {
+    v.as_f64()
+        .ok_or_else(|| format!("{what}: {v} is not a number"))
+}
+
+/// Total variation per second of one joint's command.
+fn chatter(values: &[f64], seconds: f64) -> f64 {
+    values.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / seconds.max(1e-9)
+}
+
+pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, String> {
+    let label = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| format!("{label}: {e}"))?;
+    let mut preset_text = None;
+    for record in mcap::read::LinearReader::new(&bytes).map_err(|e| format!("{label}: {e}"))? {
+        if let mcap::records::Record::Attachment { header, data, .. } =
+            record.map_err(|e| format!("{label}: {e}"))?
+            && header.name == "preset.toml"
+        {
+            preset_text = Some(
+                String::from_utf8(data.into_owned())
+                    .map_err(|_| format!("{label}: preset.toml is not UTF-8"))?,
+            );
+        }
+    }
+    let text = preset_text.ok_or_else(|| {
+        format!("{label}: no preset.toml attached (a recording of this controller's, `--record FILE.mcap`, has one)")
+    })?;
+    let source = config::Source {
+        label: format!("{label}:preset.toml"),
+        text,
+    };
+    let mut tunable =
+        config::tunable::Tunable::new(source, overrides.to_vec()).map_err(|e| e.to_string())?;
+    let preset = *tunable.preset();
+    let axes = preset.axes();
+    let names: Vec<String> = (0..axes)
+        .map(|i| preset.drive.axis[i].name().to_owned())
+        .collect();
+    // The cycles and the online sets, in log-time order.
+    let mut rows = Vec::new();
+    let mut sets: Vec<(u64, String)> = Vec::new();
+    for msg in mcap::MessageStream::new(&bytes).map_err(|e| format!("{label}: {e}"))? {
+        let msg = msg.map_err(|e| format!("{label}: {e}"))?;
+        let v: serde_json::Value = serde_json::from_slice(&msg.data)
+            .map_err(|e| format!("{label}: {} message: {e}", msg.channel.topic))?;
+        match msg.channel.topic.as_str() {
+            "/tdc/cycle" => {
+                let at = format!("{label}: cycle {}", v["cycle"]);
+                let mut r = Row {
+                    seq: v["seq"].as_u64().ok_or(format!("{at}: no seq"))?,
+                    cycle: v["cycle"].as_u64().ok_or(format!("{at}: no cycle"))?,
+                    t_s: f(&v["t_s"], &at)?,
+                    reference: Reference::default(),
+                    position: [0.0; MAX_AXES],
+                    command: [0.0; MAX_AXES],
+                    counts: [0; MAX_AXES],
+                };
+                for (i, name) in names.iter().enumerate() {
+                    let j = &v["joints"][name];
+                    if j["ref_vel"].is_null() {
+                        return Err(format!(
+                            "{at}: joint {name} has no ref_vel: recorded before replays were possible (record again)"
+                        ));
+                    }
+                    r.reference.pos[i] = f(&j["ref"], &at)?;
+                    r.reference.vel[i] = f(&j["ref_vel"], &at)?;
+                    r.reference.acc[i] = f(&j["ref_acc"], &at)?;
+                    r.position[i] = f(&j["pos"], &at)?;
+                    r.command[i] = f(&j["cmd"], &at)?;
+                    r.counts[i] = v["counts"][i]
+                        .as_u64()
+                        .and_then(|c| u32::try_from(c).ok())
+                        .ok_or(format!("{at}: counts[{i}] missing or not a u32"))?;
+                }
+                rows.push(r);
+            }
+            "/tdc/parameters" => {
+                let set = v["set"].as_str().unwrap_or("");
+                // `key=value (was old)`: the assignment.
+                let assignment = set.split(" (was ").next().unwrap_or(set).to_owned();
+                sets.push((v["cycle"].as_u64().unwrap_or(0), assignment));
+            }
+            _ => {}
+        }
+    }
+    if rows.is_empty() {
+        return Err(format!("{label}: no /tdc/cycle messages"));
+    }
+    let limit = std::array::from_fn(|i| preset.drive.axis[i].command_limit);
+    let mut law = TdcLaw::new(&preset.controller, axes, limit);
+    let mut decoder = [hal::encoder::EncoderDecoder::new(hal::EncoderSpec::linear(1.0)); MAX_AXES];
+    let mut next_set = 0;
+    let mut replayed = Vec::with_capacity(rows.len());
+    let (mut decoded, mut agreeing) = (0u64, 0u64);
+    let mut position = [0.0; MAX_AXES];
+    let mut last: Option<&Row> = None;
+    for r in &rows {
+        while next_set < sets.len() && sets[next_set].0 <= r.cycle {
+            let (cycle, a) = &sets[next_set];
+            let p = tunable
+                .set(a)
+                .map_err(|e| format!("{label}: the set at cycle {cycle}, {a:?}: {e}"))?;
+            law.retune(&p.controller);
+            next_set += 1;
+        }
+        match last {
+            // A session's first cycle: the law from rest, θ as measured at the start.
+            _ if r.seq == 1 => {
+                law.reset(&[0.0; MAX_AXES]);
+                position = r.position;
+                for i in 0..axes {
+                    let spec = preset.drive.axis[i].encoder;
+                    decoder[i] = hal::encoder::EncoderDecoder::new(spec);
+                    decoder[i].decode(spec.raw_of(spec.counts_at(r.position[i])));
+                }
+            }
+            Some(prev) => {
+                if r.cycle > prev.cycle + 1 {
+                    law.resync();
+                }
+                decoded += 1;
+                agreeing += u64::from(position[..axes] == r.position[..axes]);
+            }
+            None => {
+                return Err(format!(
+                    "{label}: the first record (cycle {}) is not a session's first (seq {}): a recording cut at its start",
+                    r.cycle, r.seq
+                ));
+            }
+        }
+        let out = law.step(&r.reference, &position);
+        replayed.push(out.command);
+        // θ(k+1), from the answer's raw counts.
+        for i in 0..axes {
+            position[i] = decoder[i].decode(r.counts[i]);
+        }
+        last = Some(r);
+    }
+    let seconds = rows.len() as f64 * preset.controller.period_s;
+    let identical = rows
+        .iter()
+        .zip(&replayed)
+        .filter(|(r, u)| r.command[..axes] == u[..axes])
+        .count();
+    #[allow(clippy::print_stdout)]
+    {
+        println!(
+            "{label}: {} cycles ({seconds:.3} s), {} sessions, {} online sets; law {} with {} override(s)",
+            rows.len(),
+            rows.iter().filter(|r| r.seq == 1).count(),
+            sets.len(),
+            tunable.get("controller.law").unwrap_or_default(),
+            overrides.len()
+        );
+        println!(
+            "positions decoded from the raw counts agree with the recorded ones on {agreeing} of {decoded} cycles"
+        );
+        println!(
+            "commands identical to the recording's on {identical} of {} cycles",
+            rows.len()
+        );
+        for (i, name) in names.iter().enumerate() {
+            let rec: Vec<f64> = rows.iter().map(|r| r.command[i]).collect();
+            let rep: Vec<f64> = replayed.iter().map(|u| u[i]).collect();
+            let max_du = rec
+                .iter()
+                .zip(&rep)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            println!(
+                "{name}: max |Δu| {max_du:.6e}; chattering (total variation per s) recorded {:.6e}, replayed {:.6e}",
+                chatter(&rec, seconds),
+                chatter(&rep, seconds)
+            );
+        }
+    }
+    if let Some(out) = out {
+        let file = std::fs::File::create(out).map_err(|e| format!("{}: {e}", out.display()))?;
+        let mut w = std::io::BufWriter::new(file);
+        let unit: String = preset
+            .drive
+            .mode
+            .unit()
+            .chars()
+            .filter(char::is_ascii_alphanumeric)
+            .collect();
+        let unit = if unit.is_empty() {
+            unit
+        } else {
+            format!("_{unit}")
+        };
+        let mut header = String::from("seq,cycle,t_s");
+        for n in &names {
+            header += &format!(",{n}_cmd_recorded{unit},{n}_cmd_replayed{unit}");
+        }
+        let write = |w: &mut std::io::BufWriter<std::fs::File>| -> std::io::Result<()> {
+            writeln!(w, "{header}")?;
+            for (r, u) in rows.iter().zip(&replayed) {
+                write!(w, "{},{},{}", r.seq, r.cycle, r.t_s)?;
+                for i in 0..axes {
+                    write!(w, ",{},{}", r.command[i], u[i])?;
+                }
+                writeln!(w)?;
+            }
+            w.flush()
+        };
+        write(&mut w).map_err(|e| format!("{}: {e}", out.display()))?;
+    }
+    Ok(0)
+}
