@@ -1,0 +1,17 @@
+//! EtherCAT drive I/O behind the HAL: servo drives speaking the CiA 402 drive profile
+//! over CoE, in cyclic synchronous torque. This crate holds what is logic and can be
+//! tested without a bus:
+//!
+//! - [`cia402`]: the power state machine as the MainDevice drives it (fault reset,
+//!   shutdown, switch on, enable operation, disable), from the lifecycle's wishes;
+//! - [`pdo`]: the process data layout mapped in PRE-OP and the conversions to the drive
+//!   API's units (N·m to thousandths of the rated torque, increments to wrapping counts);
+//! - [`health`]: the identity check at start-up and each cycle's faults as device errors
+//!   (a drive fault with its 0x603F code, a working counter that differs, lost frames
+//!   beyond a bound, a SubDevice out of OP).
+//!
+//! The MainDevice process on `ethercrab` that serves these over iceoryx2 builds on them.
+
+pub mod cia402;
+pub mod health;
+pub mod pdo;
