@@ -426,3 +426,76 @@ fn the_deploy_units_pass_systemd_analyze_verify_and_a_misspelt_key_would_not() {
     assert!(said.contains("LimitRTPRIOO"), "{said}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_ethercat_section_loads_and_a_bad_one_is_refused_naming_the_key() {
+    let bus =
+        |axis: &str, rest: &str| format!("ethercat={{interface=\"ecm0\", {rest}axis=[{axis}]}}");
+    let good = "{bus_position=0, vendor_id=0x29c, product_code=0x03b11002, \
+                increments_per_revolution=8192, gear_ratio=120.0}";
+    let p = tdc_tests::preset("pendulum", &[&bus(good, "")]);
+    let e = p.ethercat.expect("the section");
+    assert_eq!(e.interface(), "ecm0");
+    assert_eq!(e.pdu_timeout_ns, 2_000_000, "two periods by default");
+    assert_eq!((e.max_lost_frames, e.distributed_clocks), (2, true));
+    assert_eq!(
+        (
+            e.axis[0].vendor_id,
+            e.axis[0].product_code,
+            e.axis[0].rated_torque_n_m
+        ),
+        (0x29c, 0x03b1_1002, None)
+    );
+    assert!(tdc_tests::preset("pendulum", &[]).ethercat.is_none());
+    let cases: [(String, &[&str]); 7] = [
+        (
+            "ethercat={interface=\"eth 1\", axis=[]}".into(),
+            &["ethercat.interface", "\"eth 1\"", "[A-Za-z0-9_.:-]"],
+        ),
+        (
+            bus(&good.replace("8192", "4096"), ""),
+            &[
+                "ethercat.axis[0].increments_per_revolution",
+                "4096",
+                "encoder_lines 2048 = 8192",
+            ],
+        ),
+        (
+            bus(&good.replace("120.0", "100.0"), ""),
+            &[
+                "ethercat.axis[0].gear_ratio",
+                "100",
+                "drive.axis[0].gear_ratio, 120",
+            ],
+        ),
+        (
+            bus(&good.replace("}", ", rated_torque_n_m=-1}"), ""),
+            &["ethercat.axis[0].rated_torque_n_m", "-1"],
+        ),
+        (
+            bus(&format!("{good}, {good}"), ""),
+            &[
+                "ethercat.axis",
+                "2 tables",
+                "one [[ethercat.axis]] per [[drive.axis]] (1)",
+            ],
+        ),
+        (
+            bus(good, "max_lost_frames=1000, "),
+            &["ethercat.max_lost_frames", "1000", "at most 100"],
+        ),
+        (
+            bus(good, "pdu_timeout_ms=0, "),
+            &["ethercat.pdu_timeout_ms", "0"],
+        ),
+    ];
+    for (set, parts) in &cases {
+        assert_mentions(&load_err("pendulum", &[set]), parts);
+    }
+    // CST only: a voltage-mode preset cannot have an EtherCAT bus.
+    let jtm = "{bus_position=0, vendor_id=1, product_code=2, increments_per_revolution=8, gear_ratio=1.0}";
+    assert_mentions(
+        &load_err("jtm10", &[&bus(jtm, "")]),
+        &["drive.mode", "\"voltage\"", "cyclic synchronous torque"],
+    );
+}

@@ -437,6 +437,38 @@ pub struct Preset {
     pub trajectory: TrajectoryParams,
     pub plant: PlantParams,
     pub runtime: runtime::RuntimeParams,
+    /// The `[ethercat]` section, if the preset has one.
+    pub ethercat: Option<EthercatParams>,
+}
+
+/// The EtherCAT bus of an `ecat-drive` process (`[ethercat]`). `Copy`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EthercatParams {
+    /// The interface name, NUL-padded (Linux names are at most 15 bytes).
+    pub interface: [u8; 16],
+    pub pdu_timeout_ns: u64,
+    pub max_lost_frames: u32,
+    pub distributed_clocks: bool,
+    pub axis: [EthercatAxis; MAX_AXES],
+}
+
+/// One axis' SubDevice.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EthercatAxis {
+    pub bus_position: u16,
+    pub vendor_id: u32,
+    pub product_code: u32,
+    /// N·m; `None`: read 0x6076 at start-up.
+    pub rated_torque_n_m: Option<f64>,
+    pub increments_per_revolution: u32,
+    pub gear_ratio: f64,
+}
+
+impl EthercatParams {
+    pub fn interface(&self) -> &str {
+        let end = self.interface.iter().position(|&b| b == 0).unwrap_or(16);
+        core::str::from_utf8(&self.interface[..end]).unwrap_or("?")
+    }
 }
 
 impl Preset {

@@ -15,6 +15,43 @@ pub struct RawPreset {
     pub plant: RawPlant,
     #[serde(default)]
     pub runtime: crate::runtime::RawRuntime,
+    /// The EtherCAT drive-I/O process's bus (`ecat-drive`); other drives ignore it.
+    pub ethercat: Option<RawEthercat>,
+}
+
+/// `[ethercat]`: the MainDevice's interface and, per axis, the SubDevice that drives it.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawEthercat {
+    /// The network interface the MainDevice sends on (e.g. "eth1").
+    pub interface: String,
+    /// How long a frame may take to come back, ms (default 2: two periods at 1 kHz).
+    pub pdu_timeout_ms: Option<f64>,
+    /// Frames lost in a row that are ridden through, the last inputs held (default 2);
+    /// one more is a bus fault.
+    pub max_lost_frames: Option<u32>,
+    /// Distributed clocks (SYNC0 at the period) on the SubDevices that have them
+    /// (default true).
+    pub distributed_clocks: Option<bool>,
+    /// One per `[[drive.axis]]`, in the same order.
+    pub axis: Vec<RawEthercatAxis>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawEthercatAxis {
+    /// Position on the bus, 0 for the SubDevice nearest the MainDevice.
+    pub bus_position: u16,
+    /// The identity the SubDevice must report (its SII): vendor id and product code.
+    pub vendor_id: u32,
+    pub product_code: u32,
+    /// The motor's rated torque (CiA 402 0x6076, the unit of target and actual torque:
+    /// thousandths of it), N·m; absent: read from the drive at start-up.
+    pub rated_torque_n_m: Option<f64>,
+    /// Position actual value (0x6064) increments per motor revolution.
+    pub increments_per_revolution: u32,
+    /// Motor revolutions per joint revolution.
+    pub gear_ratio: f64,
 }
 
 #[derive(Debug, Clone, Deserialize, Serialize)]

@@ -3,6 +3,7 @@
 mod controller;
 mod drive;
 mod envelope;
+mod ethercat;
 mod plant;
 
 use hal::MAX_AXES;
@@ -105,6 +106,11 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
             timing.period_s,
         )?,
         runtime: crate::runtime::validate(&raw.runtime, file)?,
+        ethercat: raw
+            .ethercat
+            .as_ref()
+            .map(|e| ethercat::ethercat(&c, e, &drive, &raw.drive))
+            .transpose()?,
     })
 }
 

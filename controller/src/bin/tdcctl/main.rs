@@ -193,7 +193,19 @@ enum Command {
 
 /// One request to the parameter service and its answer (within 5 s).
 fn param(config: &IpcConfig, op: u32, arg: &str) -> Result<ParamResponse, String> {
-    // An enable waits for the drive's handshake (up to its start-up timeout).
+    let client = ParamClient::open(config).map_err(|e| e.to_string())?;
+    if !client.server_present() {
+        return Err(format!(
+            "no controller serves parameters on service prefix {} (is it running with --serve?)",
+            config.service_prefix
+        ));
+    }
+    ask(&client, op, arg)
+}
+
+/// One request on an open parameter client, and its answer: within 5 s, an enable
+/// within 60 (it waits for the drive's handshake, up to its start-up timeout).
+fn ask(client: &ParamClient, op: u32, arg: &str) -> Result<ParamResponse, String> {
     let wait = if op == ParamRequest::ENABLE {
         Duration::from_secs(60)
     } else {
@@ -206,13 +218,6 @@ fn param(config: &IpcConfig, op: u32, arg: &str) -> Result<ParamResponse, String
             hal::message::ARG_BYTES
         ));
     }
-    let client = ParamClient::open(config).map_err(|e| e.to_string())?;
-    if !client.server_present() {
-        return Err(format!(
-            "no controller serves parameters on service prefix {} (is it running with --serve?)",
-            config.service_prefix
-        ));
-    }
     let pending = client
         .send(&ParamRequest::new(op, u64::from(std::process::id()), arg))
         .map_err(|e| e.to_string())?;
@@ -221,7 +226,7 @@ fn param(config: &IpcConfig, op: u32, arg: &str) -> Result<ParamResponse, String
         .map_err(|e| e.to_string())?
         .ok_or_else(|| {
             format!(
-                "the controller did not answer within {} s (is it running?)",
+                "the controller did not answer {arg:?} within {} s (is it running?)",
                 wait.as_secs()
             )
         })

@@ -36,6 +36,8 @@ use hal::ipc::stream::StateMonitor;
 use hal::{GoalRequest, GoalResponse, ParamRequest, ParamResponse};
 use rand::{Rng as _, SeedableRng as _};
 
+use super::ask as param;
+
 /// How many control periods after its scheduled time an injected fault that ends the
 /// session may take to do so: the reaction is the cycle it is seen (reliability.md's
 /// table), plus one period because the drive reads the position for the next cycle.
@@ -144,21 +146,6 @@ fn first_child(pid: u32) -> Option<u32> {
         .next()?
         .parse()
         .ok()
-}
-
-fn param(client: &ParamClient, op: u32, arg: &str) -> Result<ParamResponse, String> {
-    let wait = if op == ParamRequest::ENABLE {
-        Duration::from_secs(60)
-    } else {
-        Duration::from_secs(10)
-    };
-    let pending = client
-        .send(&ParamRequest::new(op, u64::from(std::process::id()), arg))
-        .map_err(|e| e.to_string())?;
-    pending
-        .next(wait)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| format!("no answer to {arg:?} within {} s", wait.as_secs()))
 }
 
 fn status(client: &ParamClient) -> Result<serde_json::Value, String> {
@@ -810,7 +797,19 @@ fn figures(out: &Path, reports: &[PresetReport], bin_s: f64) -> Result<Vec<Strin
         let file = format!("errors-{}.svg", r.preset);
         let path = out.join(&file);
         let joints = r.max_abs_error.len();
-        let floor = 1e-9;
+        // From a decade below the smallest bin's largest error to twice the largest.
+        let smallest = r
+            .stream
+            .envelope
+            .iter()
+            .flat_map(|b| b[..joints].iter().copied())
+            .filter(|e| *e > 0.0)
+            .fold(f64::INFINITY, f64::min);
+        let floor = if smallest.is_finite() {
+            10f64.powf(smallest.log10().floor() - 1.0)
+        } else {
+            1e-9
+        };
         let top = r.max_abs_error.iter().copied().fold(floor * 10.0, f64::max) * 2.0;
         let root = SVGBackend::new(&path, (900, 360)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
@@ -829,10 +828,20 @@ fn figures(out: &Path, reports: &[PresetReport], bin_s: f64) -> Result<Vec<Strin
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
-            .x_desc("simulated time, s")
+            .x_desc("simulated time, s (grey: a fault injected)")
             .y_desc("|θd − θ|, rad or m")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0e}"))
             .draw()
             .map_err(|e| e.to_string())?;
+        for f in &r.faults {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(f.at_s, floor), (f.at_s, top)],
+                    BLACK.mix(0.4),
+                )))
+                .map_err(|e| e.to_string())?;
+        }
         for j in 0..joints {
             let names = r.summary["joints"][j]["name"]
                 .as_str()
@@ -891,6 +900,7 @@ fn figures(out: &Path, reports: &[PresetReport], bin_s: f64) -> Result<Vec<Strin
         .configure_mesh()
         .x_desc("wall time of the preset's run, s")
         .y_desc("MiB")
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .draw()
         .map_err(|e| e.to_string())?;
     for (k, r) in reports.iter().enumerate() {

@@ -1,0 +1,127 @@
+//! Validates `[ethercat]`: the MainDevice's interface and bus timing, and per axis the
+//! SubDevice (bus position, identity, rated torque, encoder increments, gear), which
+//! must describe the same encoder as the axis' `[[drive.axis]]`.
+
+use hal::{CommandMode, MAX_AXES};
+
+use super::Check;
+use crate::raw::{RawDrive, RawEthercat};
+use crate::{AxisKind, ConfigError, DriveParams, EthercatAxis, EthercatParams, fixed_name};
+
+pub(super) fn ethercat(
+    c: &Check<'_>,
+    raw: &RawEthercat,
+    drive: &DriveParams,
+    raw_drive: &RawDrive,
+) -> Result<EthercatParams, ConfigError> {
+    let name_ok = !raw.interface.is_empty()
+        && raw.interface.len() <= 15
+        && raw
+            .interface
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"_.:-".contains(&b));
+    if !name_ok {
+        return Err(c.fail(
+            "ethercat.interface",
+            format!("{:?}", raw.interface),
+            "must be a network interface name: 1 to 15 characters of [A-Za-z0-9_.:-]",
+        ));
+    }
+    if drive.mode != CommandMode::Torque {
+        return Err(c.fail(
+            "drive.mode",
+            format!("{:?}", raw_drive.mode),
+            "must be \"torque\" with an [ethercat] section (cyclic synchronous torque)",
+        ));
+    }
+    let pdu_ms = c.range(
+        "ethercat.pdu_timeout_ms",
+        raw.pdu_timeout_ms.unwrap_or(2.0),
+        0.0,
+        false,
+        1000.0,
+    )?;
+    let max_lost = raw.max_lost_frames.unwrap_or(2);
+    if max_lost > 100 {
+        return Err(c.fail(
+            "ethercat.max_lost_frames",
+            max_lost,
+            "must be at most 100 (frames lost in a row ridden through)",
+        ));
+    }
+    if raw.axis.len() != drive.axes {
+        return Err(c.fail(
+            "ethercat.axis",
+            format!("{} tables", raw.axis.len()),
+            &format!("one [[ethercat.axis]] per [[drive.axis]] ({})", drive.axes),
+        ));
+    }
+    let mut axis = [EthercatAxis::default(); MAX_AXES];
+    for (i, a) in raw.axis.iter().enumerate() {
+        let key = |k: &str| format!("ethercat.axis[{i}].{k}");
+        if raw.axis[..i]
+            .iter()
+            .any(|b| b.bus_position == a.bus_position)
+        {
+            return Err(c.fail(
+                &key("bus_position"),
+                a.bus_position,
+                "must differ from every other axis' (one SubDevice per axis)",
+            ));
+        }
+        let rated = a
+            .rated_torque_n_m
+            .map(|t| c.range(&key("rated_torque_n_m"), t, 0.0, false, 1e6))
+            .transpose()?;
+        if !(4..=(1 << 30)).contains(&a.increments_per_revolution) {
+            return Err(c.fail(
+                &key("increments_per_revolution"),
+                a.increments_per_revolution,
+                "must be 4 to 2^30",
+            ));
+        }
+        let gear = c.range(&key("gear_ratio"), a.gear_ratio, 0.0, false, 1e6)?;
+        // The same encoder as the axis': what the drive reports at the handshake.
+        let d = &drive.axis[i];
+        let lines = raw_drive.axis[i].encoder_lines.unwrap_or(0);
+        if d.kind != AxisKind::Rotary {
+            return Err(c.fail(
+                &format!("drive.axis[{i}].encoder"),
+                format!("{:?}", raw_drive.axis[i].encoder),
+                "must be \"rotary\" for an EtherCAT axis (increments per motor revolution)",
+            ));
+        }
+        if u64::from(a.increments_per_revolution) != 4 * u64::from(lines) {
+            return Err(c.fail(
+                &key("increments_per_revolution"),
+                a.increments_per_revolution,
+                &format!(
+                    "must be drive.axis[{i}]'s counts per motor revolution, 4 × encoder_lines {lines} = {}",
+                    4 * u64::from(lines)
+                ),
+            ));
+        }
+        if gear != d.wire.gear_ratio {
+            return Err(c.fail(
+                &key("gear_ratio"),
+                gear,
+                &format!("must be drive.axis[{i}].gear_ratio, {}", d.wire.gear_ratio),
+            ));
+        }
+        axis[i] = EthercatAxis {
+            bus_position: a.bus_position,
+            vendor_id: a.vendor_id,
+            product_code: a.product_code,
+            rated_torque_n_m: rated,
+            increments_per_revolution: a.increments_per_revolution,
+            gear_ratio: gear,
+        };
+    }
+    Ok(EthercatParams {
+        interface: fixed_name(&raw.interface),
+        pdu_timeout_ns: (pdu_ms * 1e6).round() as u64,
+        max_lost_frames: max_lost,
+        distributed_clocks: raw.distributed_clocks.unwrap_or(true),
+        axis,
+    })
+}
