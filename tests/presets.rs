@@ -492,6 +492,14 @@ fn an_ethercat_section_loads_and_a_bad_one_is_refused_naming_the_key() {
     for (set, parts) in &cases {
         assert_mentions(&load_err("pendulum", &[set]), parts);
     }
+    // The position actual value is an i32: the counter must be 32 bits wide.
+    assert_mentions(
+        &load_err(
+            "pendulum",
+            &["drive.axis.0.counter_bits=16", &bus(good, "")],
+        ),
+        &["drive.axis[0].counter_bits", "16", "must be 32"],
+    );
     // CST only: a voltage-mode preset cannot have an EtherCAT bus.
     let jtm = "{bus_position=0, vendor_id=1, product_code=2, increments_per_revolution=8, gear_ratio=1.0}";
     assert_mentions(

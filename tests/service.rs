@@ -906,6 +906,19 @@ fn an_enable_no_drive_answers_leaves_the_service_up_and_a_later_one_opens_a_sess
             .contains("an enable could not open a new session"),
         "{v}"
     );
+    // A second try with still no drive: refused again, faulted again (a reset first).
+    let (code, _, err) = s.tdcctl(&["reset"]);
+    assert_eq!(code, Some(0), "{err}");
+    let (code, out, err) = s.tdcctl(&["enable"]);
+    assert_eq!(code, Some(1), "{out}{err}");
+    let v = state("faulted").expect("faulted again");
+    assert!(
+        v["latched"]
+            .as_str()
+            .unwrap_or("")
+            .contains("an enable could not"),
+        "{v}"
+    );
     let (code, _, err) = s.tdcctl(&["set", "controller.law=tdc"]);
     assert_eq!(code, Some(0), "{err}");
     let second = plant();

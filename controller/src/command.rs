@@ -79,6 +79,14 @@ impl Detached {
         }
     }
 
+    /// Another enable failed: faulted again (after a reset in between) with the same
+    /// cause; nothing changes if still faulted.
+    pub fn refused(&mut self) {
+        let t = self.now_s();
+        self.supervisor
+            .fault(crate::supervisor::Cause::SessionRefused, self.cycle, t);
+    }
+
     /// The next transition not yet handed to the recorder.
     pub fn pop_transition(&mut self) -> Option<crate::supervisor::Transition> {
         self.supervisor.pop_new()
@@ -229,6 +237,9 @@ pub struct CommandPort {
     last_setpoint_seq: u64,
     /// The parameters set online last: a new session keeps them.
     params: Option<config::ControllerParams>,
+    /// The first period of the session that runs: a plan built before it (from the
+    /// reference of an ended session) is stale.
+    session_start: u64,
     /// The goal running, and the halt under way.
     goal: Option<u64>,
     halt: Option<u64>,
@@ -269,6 +280,7 @@ pub fn channel() -> (CommandPort, CommandThreadEnd) {
             setpoints_skipped: 0,
             last_setpoint_seq: 0,
             params: None,
+            session_start: 0,
             goal: None,
             halt: None,
             lost_events: 0,
@@ -334,6 +346,7 @@ impl CommandPort {
             // earlier session is stale too.
             Command::Follow { id, plan, built_at }
                 if built_at > cycle
+                    || built_at < self.session_start
                     || (cycle.saturating_sub(built_at) > STALE
                         && !ctl.continues_from(plan.start())) =>
             {
@@ -491,6 +504,7 @@ impl CommandPort {
     /// A new session runs (after an enable): the parameters set online carry over, and
     /// the enable is answered.
     pub fn session_started<B: DriveBackend>(&mut self, ctl: &mut Controller<B>, enable: u64) {
+        self.session_start = ctl.cycles();
         if let Some(p) = &self.params {
             ctl.retune(p);
         }

@@ -486,6 +486,32 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             };
             #[cfg_attr(not(feature = "iceoryx2"), allow(unused_mut, unused_variables))]
             let mut sessions = 1u64;
+            // The summary's `service` section, from either end of the session loop.
+            macro_rules! service_summary {
+                () => {{
+                let mut service = serde_json::Map::new();
+                #[cfg(feature = "iceoryx2")]
+                if let Some(s) = &stream {
+                    let (dropped, failed) = s.losses();
+                    service.insert(
+                        "state_stream".into(),
+                        serde_json::json!({"samples": s.published(), "dropped": dropped,
+                            "send_failed": failed}),
+                    );
+                }
+                #[cfg(feature = "iceoryx2")]
+                if let Some(p) = &port {
+                    service.insert("sessions".into(), sessions.into());
+                    service.insert(
+                        "commands".into(),
+                        serde_json::json!({"lost_events": p.lost_events,
+                            "setpoints_taken": p.setpoints_taken,
+                            "setpoints_skipped": p.setpoints_skipped}),
+                    );
+                }
+                    (!service.is_empty()).then_some(serde_json::Value::Object(service))
+                }};
+            }
             loop_epoch.store(controller::recorder::realtime_ns(), Ordering::Release);
             let (ending, stop_error) = loop {
                 #[cfg(feature = "iceoryx2")]
@@ -579,6 +605,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                                             reference,
                                         )
                                     });
+                                    d.refused();
                                     let mut again = None;
                                     while again.is_none() && !stop.load(Ordering::Relaxed) {
                                         again = port.between(d, loop_estop.load(Ordering::Relaxed));
@@ -599,6 +626,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                                                 sink,
                                                 timing,
                                                 supervisor: *controller::command::Idle::supervisor(d),
+                                                service: service_summary!(),
                                                 ..ended
                                             });
                                         }
@@ -611,26 +639,6 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 }
                 break (ending, stop_error);
             };
-            let mut service = serde_json::Map::new();
-            #[cfg(feature = "iceoryx2")]
-            if let Some(s) = &stream {
-                let (dropped, failed) = s.losses();
-                service.insert(
-                    "state_stream".into(),
-                    serde_json::json!({"samples": s.published(), "dropped": dropped,
-                        "send_failed": failed}),
-                );
-            }
-            #[cfg(feature = "iceoryx2")]
-            if let Some(p) = &port {
-                service.insert("sessions".into(), sessions.into());
-                service.insert(
-                    "commands".into(),
-                    serde_json::json!({"lost_events": p.lost_events,
-                        "setpoints_taken": p.setpoints_taken,
-                        "setpoints_skipped": p.setpoints_skipped}),
-                );
-            }
             Ok(LoopResult {
                 stats: *ctl.stats(),
                 sink,
@@ -639,7 +647,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 stop_error,
                 supervisor: *ctl.supervisor(),
                 goal: ctl.goal(),
-                service: (!service.is_empty()).then_some(serde_json::Value::Object(service)),
+                service: service_summary!(),
             })
         })
         .map_err(|e| AppError::Startup(format!("cannot start the control thread: {e}")))?;

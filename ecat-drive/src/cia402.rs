@@ -129,8 +129,12 @@ impl Master {
                     (cw::FAULT_RESET, Progress::Going)
                 }
             }
-            (_, S::NotReadyToSwitchOn) => (cw::DISABLE_VOLTAGE, Progress::Going),
-            (_, S::SwitchOnDisabled | S::QuickStopActive) => (cw::SHUTDOWN, Progress::Going),
+            // From quick stop active only disable voltage (12) and enable operation (16)
+            // are transitions; the way back goes through switch on disabled.
+            (_, S::NotReadyToSwitchOn | S::QuickStopActive) => {
+                (cw::DISABLE_VOLTAGE, Progress::Going)
+            }
+            (_, S::SwitchOnDisabled) => (cw::SHUTDOWN, Progress::Going),
             (_, S::ReadyToSwitchOn) => (cw::SWITCH_ON, Progress::Going),
             (Want::Disabled, S::SwitchedOn) => (cw::SWITCH_ON, Progress::Done),
             (Want::Enabled, S::SwitchedOn) => (cw::ENABLE_OPERATION, Progress::Going),
@@ -320,6 +324,18 @@ mod tests {
             let (cycles, words) = drive_to(&mut d, &mut Master::new(), Want::Off, 3);
             assert!(cycles <= 1, "{start:?}: {words:x?}");
             assert!(words.iter().all(|w| *w == cw::DISABLE_VOLTAGE), "{start:?}");
+        }
+    }
+
+    #[test]
+    fn from_quick_stop_active_the_way_to_enabled_and_disabled_goes_through_disable_voltage() {
+        for want in [Want::Enabled, Want::Disabled] {
+            let mut d = Drive {
+                state: State::QuickStopActive,
+                last_cw: cw::QUICK_STOP,
+            };
+            let (_, words) = drive_to(&mut d, &mut Master::new(), want, 10);
+            assert_eq!(words[..2], [cw::DISABLE_VOLTAGE, cw::SHUTDOWN], "{want:?}");
         }
     }
 

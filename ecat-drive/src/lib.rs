@@ -10,8 +10,15 @@
 //!   (a drive fault with its 0x603F code, a working counter that differs, lost frames
 //!   beyond a bound, a SubDevice out of OP).
 //!
-//! The MainDevice process on `ethercrab` that serves these over iceoryx2 builds on them.
+//! With the feature `bus`, the MainDevice on `ethercrab` that uses them: [`bus::Bus`]
+//! (start-up to OP, one frame per exchange) and [`device::EthercatDrive`], a
+//! `DriveDevice`; compiled, not yet run against a bus. The process that serves it over
+//! iceoryx2 as plant-sim serves its plant is to come.
 
+#[cfg(feature = "bus")]
+pub mod bus;
 pub mod cia402;
+#[cfg(feature = "bus")]
+pub mod device;
 pub mod health;
 pub mod pdo;

@@ -91,6 +91,13 @@ pub(super) fn ethercat(
                 "must be \"rotary\" for an EtherCAT axis (increments per motor revolution)",
             ));
         }
+        if d.wire.counter_bits != 32 {
+            return Err(c.fail(
+                &format!("drive.axis[{i}].counter_bits"),
+                d.wire.counter_bits,
+                "must be 32 for an EtherCAT axis (the position actual value 0x6064 is an i32)",
+            ));
+        }
         if u64::from(a.increments_per_revolution) != 4 * u64::from(lines) {
             return Err(c.fail(
                 &key("increments_per_revolution"),

@@ -70,9 +70,11 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
     let names: Vec<String> = (0..axes)
         .map(|i| preset.drive.axis[i].name().to_owned())
         .collect();
-    // The cycles and the online sets, in log-time order.
+    // The cycles and the online sets, in file order: a set is written before the first
+    // cycle it holds for (in a session, and between sessions after the ended one's last).
     let mut rows = Vec::new();
-    let mut sets: Vec<(u64, String)> = Vec::new();
+    // (rows before it, its cycle, the assignment)
+    let mut sets: Vec<(usize, u64, String)> = Vec::new();
     for msg in mcap::MessageStream::new(&bytes).map_err(|e| format!("{label}: {e}"))? {
         let msg = msg.map_err(|e| format!("{label}: {e}"))?;
         let v: serde_json::Value = serde_json::from_slice(&msg.data)
@@ -112,7 +114,7 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
                 let set = v["set"].as_str().unwrap_or("");
                 // `key=value (was old)`: the assignment.
                 let assignment = set.split(" (was ").next().unwrap_or(set).to_owned();
-                sets.push((v["cycle"].as_u64().unwrap_or(0), assignment));
+                sets.push((rows.len(), v["cycle"].as_u64().unwrap_or(0), assignment));
             }
             _ => {}
         }
@@ -123,32 +125,59 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
     let limit = std::array::from_fn(|i| preset.drive.axis[i].command_limit);
     let mut law = TdcLaw::new(&preset.controller, axes, limit);
     let mut decoder = [hal::encoder::EncoderDecoder::new(hal::EncoderSpec::linear(1.0)); MAX_AXES];
+    // A key the replay overrides stays overridden: the recording's sets of it are
+    // skipped (and counted).
+    let key_of = |a: &str| -> String {
+        a.split_once('=')
+            .map_or(a, |(k, _)| k)
+            .trim()
+            .replace('[', ".")
+            .replace(']', "")
+    };
+    let overridden: Vec<String> = overrides.iter().map(|o| key_of(o)).collect();
+    let mut skipped_sets = 0usize;
     let mut next_set = 0;
     let mut replayed = Vec::with_capacity(rows.len());
-    let (mut decoded, mut agreeing) = (0u64, 0u64);
+    let (mut decoded, mut agreeing, mut lost_records) = (0u64, 0u64, 0u64);
     let mut position = [0.0; MAX_AXES];
     let mut last: Option<&Row> = None;
-    for r in &rows {
-        while next_set < sets.len() && sets[next_set].0 <= r.cycle {
-            let (cycle, a) = &sets[next_set];
+    let prime = |decoder: &mut [hal::encoder::EncoderDecoder; MAX_AXES], at: &[f64; MAX_AXES]| {
+        for i in 0..axes {
+            let spec = preset.drive.axis[i].encoder;
+            decoder[i] = hal::encoder::EncoderDecoder::new(spec);
+            decoder[i].decode(spec.raw_of(spec.counts_at(at[i])));
+        }
+    };
+    for (k, r) in rows.iter().enumerate() {
+        while next_set < sets.len() && sets[next_set].0 <= k {
+            let (_, cycle, a) = &sets[next_set];
+            next_set += 1;
+            if overridden.contains(&key_of(a)) {
+                skipped_sets += 1;
+                continue;
+            }
             let p = tunable
                 .set(a)
                 .map_err(|e| format!("{label}: the set at cycle {cycle}, {a:?}: {e}"))?;
             law.retune(&p.controller);
-            next_set += 1;
         }
         match last {
             // A session's first cycle: the law from rest, θ as measured at the start.
             _ if r.seq == 1 => {
                 law.reset(&[0.0; MAX_AXES]);
                 position = r.position;
-                for i in 0..axes {
-                    let spec = preset.drive.axis[i].encoder;
-                    decoder[i] = hal::encoder::EncoderDecoder::new(spec);
-                    decoder[i].decode(spec.raw_of(spec.counts_at(r.position[i])));
-                }
+                prime(&mut decoder, &r.position);
+            }
+            // Records lost in between (a real-time recorder's queue was full): the law
+            // resynchronises from the recorded θ, and the gap is reported.
+            Some(prev) if r.seq > prev.seq + 1 => {
+                lost_records += r.seq - prev.seq - 1;
+                law.resync();
+                position = r.position;
+                prime(&mut decoder, &r.position);
             }
             Some(prev) => {
+                // Consecutive records a cycle gap apart: periods skipped after an overrun.
                 if r.cycle > prev.cycle + 1 {
                     law.resync();
                 }
@@ -189,6 +218,14 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
         println!(
             "positions decoded from the raw counts agree with the recorded ones on {agreeing} of {decoded} cycles"
         );
+        if lost_records > 0 {
+            println!(
+                "{lost_records} records missing from the recording (the law resynchronised after each gap)"
+            );
+        }
+        if skipped_sets > 0 {
+            println!("{skipped_sets} online sets of overridden keys skipped");
+        }
         println!(
             "commands identical to the recording's on {identical} of {} cycles",
             rows.len()

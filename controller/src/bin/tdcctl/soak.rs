@@ -17,7 +17,8 @@
 //!   going back or repeating, the samples missed counted (the stream is lossy by
 //!   design; the drive's channels are not: a gap there faults the run, and the soak
 //!   fails on any session end it did not inject);
-//! - both processes' resident memory sampled four times a second.
+//! - both processes' resident memory sampled four times a second, flat within 1 MiB
+//!   from the end of the first trajectory (at least 1 s in) to the stop.
 //!
 //! A progress bar (rate and ETA) on a terminal, a line every `--every-s` otherwise. The
 //! report: `OUT/report.json`, `OUT/report.md` and SVG figures (the error envelope per
@@ -112,17 +113,19 @@ struct PresetReport {
     faults: Vec<Injected>,
     stream: StreamCheck,
     memory: Vec<MemSample>,
+    /// Wall time (on the memory samples' clock) from which memory must stay flat.
+    warm_s: f64,
     max_abs_error: Vec<f64>,
     summary: serde_json::Value,
     failures: Vec<String>,
 }
 
-/// The samples from 3 s in (both processes have mapped everything by then) while both
-/// ran.
-fn steady(memory: &[MemSample]) -> Vec<&MemSample> {
+/// The samples from `warm_s` in (the first trajectory done, at least 1 s: both
+/// processes have mapped everything a session uses by then) while both ran.
+fn steady(memory: &[MemSample], warm_s: f64) -> Vec<&MemSample> {
     memory
         .iter()
-        .filter(|m| m.wall_s >= 3.0 && m.controller_kib > 0 && m.plant_sim_kib > 0)
+        .filter(|m| m.wall_s >= warm_s && m.controller_kib > 0 && m.plant_sim_kib > 0)
         .collect()
 }
 
@@ -519,10 +522,11 @@ fn run_preset(
     // The sampler stops before the controller is told to: its last sample is of the
     // running pair, not of one freeing its memory on the way out.
     let sampling = Arc::new(AtomicBool::new(false));
+    let sampled_from = Instant::now();
     let sampler = {
         let (memory, stop) = (Arc::clone(&memory), Arc::clone(&sampling));
         std::thread::spawn(move || {
-            let t0 = Instant::now();
+            let t0 = sampled_from;
             while !stop.load(Ordering::Relaxed) {
                 let plant = first_child(pid).map_or(-1, rss_kib);
                 if let Ok(mut m) = memory.lock() {
@@ -615,6 +619,9 @@ fn run_preset(
             r.trajectories += 1;
             r.waypoints += plan.len() as u64;
             let end = follow(&goals, goal, axes, &plan)?;
+            if r.trajectories == 1 {
+                r.warm_s = sampled_from.elapsed().as_secs_f64().max(1.0);
+            }
             match end.result {
                 GoalResponse::SUCCEEDED => r.succeeded += 1,
                 // Aborted by a session's end, or refused because none runs: explained
@@ -769,7 +776,7 @@ fn run_preset(
         .map(|j| r.stream.envelope.iter().map(|b| b[j]).fold(0.0, f64::max))
         .collect();
     r.memory = memory.lock().map(|m| m.clone()).unwrap_or_default();
-    let steady = steady(&r.memory);
+    let steady = steady(&r.memory, r.warm_s);
     match (steady.first(), steady.last()) {
         (Some(a), Some(b)) if steady.len() >= 2 => {
             for (what, x, y) in [
@@ -782,9 +789,10 @@ fn run_preset(
                 }
             }
         }
-        _ => r
-            .failures
-            .push("too short to sample memory twice after the start-up (3 s)".into()),
+        _ => r.failures.push(format!(
+            "too short to sample memory twice after the first trajectory ({:.1} s in)",
+            r.warm_s
+        )),
     }
     Ok(r)
 }
@@ -967,7 +975,7 @@ fn markdown(args: &Args, reports: &[PresetReport], files: &[String], wall_s: f64
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in reports {
-        let steady = steady(&r.memory);
+        let steady = steady(&r.memory, r.warm_s);
         let mem = match (steady.first(), steady.last()) {
             (Some(a), Some(b)) => format!(
                 "{} → {} / {} → {}",

@@ -1,0 +1,219 @@
+//! The bus: a MainDevice on `ethercrab` (feature `bus`). Start-up discovers the
+//! SubDevices, checks each axis' identity and bus position, maps the cyclic synchronous
+//! torque process data over SDO in PRE-OP, then goes to SAFE-OP and OP; afterwards one
+//! [`Bus::exchange`] is one frame: every axis' outputs out, its inputs back.
+//!
+//! Not yet run against a bus (its live check against an emulated CiA 402 drive is to
+//! come; see docs/ethercat.md).
+
+use std::time::{Duration, Instant};
+
+use config::EthercatParams;
+use ethercrab::std::{ethercat_now, tx_rx_task_io_uring};
+use ethercrab::subdevice_group::Op;
+use ethercrab::{
+    DefaultLock, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup, Timeouts,
+};
+use futures_lite::future::block_on;
+use hal::MAX_AXES;
+
+use crate::health::{Exchange, Expected, Found, check_identity};
+use crate::pdo::{Inputs, MODE_CST, Outputs, RX_BYTES, RX_MAPPING, TX_BYTES, TX_MAPPING};
+
+/// SubDevices on the bus at most (a power of two, for ethercrab's maps).
+const MAX_SUBDEVICES: usize = 8;
+const MAX_FRAMES: usize = 16;
+const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
+/// Process data of the group, bytes: every axis' inputs and outputs.
+const PDI_LEN: usize = MAX_SUBDEVICES * (RX_BYTES + TX_BYTES);
+
+static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
+
+/// The bus in OP.
+pub struct Bus {
+    md: &'static MainDevice<'static>,
+    group: SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, DefaultLock, Op>,
+    axes: usize,
+    /// Each axis' SubDevice, by its index in the group (its bus position).
+    index: [usize; MAX_AXES],
+    /// Each axis' rated torque, N·m (the preset's, or the drive's 0x6076).
+    pub rated_n_m: [f64; MAX_AXES],
+}
+
+impl std::fmt::Debug for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bus")
+            .field("axes", &self.axes)
+            .field("index", &&self.index[..self.axes])
+            .finish_non_exhaustive()
+    }
+}
+
+impl Bus {
+    /// Brings the bus up to OP, or says why not (naming the interface, the axis, the
+    /// SubDevice). Once per process: the frame storage is static.
+    pub fn start(params: &EthercatParams, axes: usize, names: &[&str]) -> Result<Self, String> {
+        let iface = params.interface().to_owned();
+        let at = |what: &str, e: ethercrab::error::Error| format!("{iface}: {what}: {e}");
+        let (tx, rx, pdu_loop) = PDU_STORAGE
+            .try_split()
+            .map_err(|()| "the EtherCAT bus is started once per process".to_owned())?;
+        let name = iface.clone();
+        std::thread::Builder::new()
+            .name("ecat-txrx".into())
+            .spawn(move || {
+                if let Err(e) = tx_rx_task_io_uring(&name, tx, rx) {
+                    tracing::error!("{name}: the EtherCAT frame loop ended: {e}");
+                }
+            })
+            .map_err(|e| format!("cannot start the frame thread: {e}"))?;
+        let md: &'static MainDevice<'static> = Box::leak(Box::new(MainDevice::new(
+            pdu_loop,
+            Timeouts {
+                pdu: Duration::from_nanos(params.pdu_timeout_ns),
+                state_transition: Duration::from_secs(5),
+                mailbox_response: Duration::from_secs(1),
+                wait_loop_delay: Duration::from_millis(1),
+                ..Timeouts::default()
+            },
+            MainDeviceConfig {
+                dc_static_sync_iterations: 1000,
+                retry_behaviour: RetryBehaviour::None,
+            },
+        )));
+        let group = block_on(md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now))
+            .map_err(|e| at("discovering the SubDevices", e))?;
+        let found: Vec<Found> = group
+            .iter(md)
+            .enumerate()
+            .map(|(position, sd)| {
+                let id = sd.identity();
+                Found {
+                    position: position as u16,
+                    vendor_id: id.vendor_id,
+                    product_code: id.product_id,
+                    name: sd.name().to_owned(),
+                }
+            })
+            .collect();
+        for f in &found {
+            tracing::info!(
+                position = f.position,
+                vendor = format_args!("{:#x}", f.vendor_id),
+                product = format_args!("{:#x}", f.product_code),
+                name = %f.name,
+                "SubDevice found"
+            );
+        }
+        let expected: Vec<Expected> = (0..axes)
+            .map(|axis| Expected {
+                axis,
+                position: params.axis[axis].bus_position,
+                vendor_id: params.axis[axis].vendor_id,
+                product_code: params.axis[axis].product_code,
+            })
+            .collect();
+        check_identity(&expected, &found, names)?;
+        let mut index = [0; MAX_AXES];
+        let mut rated_n_m = [0.0; MAX_AXES];
+        for i in 0..axes {
+            index[i] = usize::from(params.axis[i].bus_position);
+        }
+        // PRE-OP: the CST mapping and mode, over SDO; ethercrab reads the mapping back
+        // on the way out of PRE-OP and sizes the process data from it.
+        for i in 0..axes {
+            let sd = group
+                .subdevice(md, index[i])
+                .map_err(|e| at(&format!("axis {i}"), e))?;
+            let axis = |what: &str, e| at(&format!("axis {i} ({}): {what}", names[i]), e);
+            block_on(async {
+                sd.sdo_write(0x1C12, 0, 0u8).await?;
+                sd.sdo_write(0x1C13, 0, 0u8).await?;
+                sd.sdo_write_array(0x1600, RX_MAPPING).await?;
+                sd.sdo_write_array(0x1A00, TX_MAPPING).await?;
+                sd.sdo_write_array(0x1C12, [0x1600u16]).await?;
+                sd.sdo_write_array(0x1C13, [0x1A00u16]).await?;
+                sd.sdo_write(0x6060, 0, MODE_CST).await
+            })
+            .map_err(|e| axis("mapping the CST process data in PRE-OP", e))?;
+            rated_n_m[i] = match params.axis[i].rated_torque_n_m {
+                Some(t) => t,
+                None => {
+                    let mnm: u32 = block_on(sd.sdo_read(0x6076, 0))
+                        .map_err(|e| axis("reading the rated torque 0x6076", e))?;
+                    if mnm == 0 {
+                        return Err(format!(
+                            "{iface}: axis {i} ({}): the drive's rated torque 0x6076 is 0: \
+                             give ethercat.axis[{i}].rated_torque_n_m",
+                            names[i]
+                        ));
+                    }
+                    f64::from(mnm) / 1000.0
+                }
+            };
+        }
+        let group = block_on(group.into_safe_op(md)).map_err(|e| at("PRE-OP -> SAFE-OP", e))?;
+        let group = block_on(group.request_into_op(md)).map_err(|e| at("SAFE-OP -> OP", e))?;
+        let mut bus = Self {
+            md,
+            group,
+            axes,
+            index,
+            rated_n_m,
+        };
+        // OP once the SubDevices have had valid outputs: cycle with the outputs off.
+        let off = [Outputs {
+            mode: MODE_CST,
+            ..Outputs::default()
+        }; MAX_AXES];
+        let mut inputs = [Inputs::default(); MAX_AXES];
+        let began = Instant::now();
+        loop {
+            if let Exchange::Answered { all_op: true, .. } = bus.exchange(&off, &mut inputs) {
+                return Ok(bus);
+            }
+            if began.elapsed() > Duration::from_secs(5) {
+                return Err(format!(
+                    "{iface}: the SubDevices did not reach OP within 5 s"
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// One frame: the outputs of every axis out, their inputs back (held as they were
+    /// when the frame is lost). Allocation-free.
+    pub fn exchange(&mut self, outputs: &[Outputs], inputs: &mut [Inputs]) -> Exchange {
+        for i in 0..self.axes {
+            let Ok(sd) = self.group.subdevice(self.md, self.index[i]) else {
+                return Exchange::Lost;
+            };
+            // The guard is dropped before the frame goes: tx_rx takes the same lock.
+            let mut out = sd.outputs_raw_mut();
+            if outputs[i].write(&mut out).is_err() {
+                return Exchange::Lost;
+            }
+        }
+        let r = match block_on(self.group.tx_rx(self.md)) {
+            Ok(r) => r,
+            Err(_) => return Exchange::Lost,
+        };
+        for i in 0..self.axes {
+            if let Ok(sd) = self.group.subdevice(self.md, self.index[i])
+                && let Ok(v) = Inputs::read(&sd.inputs_raw())
+            {
+                inputs[i] = v;
+            }
+        }
+        Exchange::Answered {
+            working_counter: r.working_counter,
+            all_op: r.all_op(),
+        }
+    }
+
+    /// The working counter a good frame comes back with: 3 per SubDevice (read +1,
+    /// write +2 in one LRW).
+    pub fn expected_wkc(&self) -> u16 {
+        3 * self.axes as u16
+    }
+}

@@ -1,0 +1,164 @@
+//! [`EthercatDrive`]: the CiA 402 axes of a [`Bus`] as one [`DriveDevice`] (feature
+//! `bus`). The lifecycle hooks drive each axis' power state machine; `write` is one
+//! frame per command (the target torques out, the inputs back), `read` hands the
+//! position actual values on as counts; every fault becomes a [`DeviceError`] through
+//! [`crate::health`]. Nothing here is EtherCAT-specific to the HAL: it is a device like
+//! `SimPlant`.
+
+use hal::message::{DeviceErrorKind, Faults};
+use hal::{DeviceError, DriveConfig, DriveDevice, MAX_AXES, Written};
+
+use crate::bus::Bus;
+use crate::cia402::{Master, Progress, Want, cw};
+use crate::health::{self, Fresh};
+use crate::pdo::{self, Inputs, MODE_CST, Outputs};
+
+/// How many cycles (of about a millisecond) a lifecycle transition may take.
+pub const TRANSITION_CYCLES: u32 = 500;
+
+#[derive(Debug)]
+pub struct EthercatDrive {
+    bus: Bus,
+    axes: usize,
+    health: health::Bus,
+    masters: [Master; MAX_AXES],
+    want: Want,
+    outputs: [Outputs; MAX_AXES],
+    inputs: [Inputs; MAX_AXES],
+    limit: [f64; MAX_AXES],
+    /// The inputs of the last frame have not been read yet.
+    unread: bool,
+}
+
+impl EthercatDrive {
+    pub fn new(bus: Bus, axes: usize, max_lost_frames: u32) -> Self {
+        let wkc = bus.expected_wkc();
+        Self {
+            bus,
+            axes,
+            health: health::Bus::new(wkc, max_lost_frames),
+            masters: [Master::new(); MAX_AXES],
+            want: Want::Off,
+            outputs: [Outputs {
+                mode: MODE_CST,
+                ..Outputs::default()
+            }; MAX_AXES],
+            inputs: [Inputs::default(); MAX_AXES],
+            limit: [0.0; MAX_AXES],
+            unread: false,
+        }
+    }
+
+    /// Frames lost so far (ridden through or not).
+    pub fn lost_frames(&self) -> u64 {
+        self.health.lost_total
+    }
+
+    /// One frame with the current outputs, checked.
+    fn exchange(&mut self) -> Result<(), DeviceError> {
+        let e = self
+            .bus
+            .exchange(&self.outputs[..self.axes], &mut self.inputs[..self.axes]);
+        let fresh = self.health.check(e)?;
+        self.unread = fresh == Fresh::Yes || self.unread;
+        Ok(())
+    }
+
+    /// Steps every axis' state machine toward `want`, a frame a cycle, until all are
+    /// there: bounded by [`TRANSITION_CYCLES`].
+    fn transition(&mut self, want: Want) -> Result<(), DeviceError> {
+        self.want = want;
+        for _ in 0..TRANSITION_CYCLES {
+            let mut done = true;
+            for i in 0..self.axes {
+                let (word, p) = self.masters[i].step(self.inputs[i].statusword, want);
+                self.outputs[i].controlword = word;
+                self.outputs[i].target_torque = 0;
+                match p {
+                    Progress::Done => {}
+                    Progress::Going => done = false,
+                    Progress::Faulted => health::check_axis(i, &self.inputs[i], false)?,
+                }
+            }
+            if done {
+                return Ok(());
+            }
+            self.exchange()?;
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        Err(DeviceError::new(
+            DeviceErrorKind::Timeout,
+            "a CiA 402 transition did not complete within 500 cycles",
+        ))
+    }
+}
+
+impl DriveDevice for EthercatDrive {
+    fn configure(&mut self, config: &DriveConfig) -> Result<(), DeviceError> {
+        if config.axes as usize != self.axes {
+            return Err(DeviceError::new(
+                DeviceErrorKind::Config,
+                "axis count differs from the bus'",
+            ));
+        }
+        for i in 0..self.axes {
+            self.limit[i] = config.axis[i].command_limit;
+        }
+        // The first inputs, then switched on: an enable takes one transition.
+        self.exchange()?;
+        self.transition(Want::Disabled)
+    }
+
+    fn activate(&mut self) -> Result<(), DeviceError> {
+        self.transition(Want::Enabled)
+    }
+
+    fn deactivate(&mut self) -> Result<(), DeviceError> {
+        self.transition(Want::Disabled)
+    }
+
+    fn safe_stop(&mut self, _reason: Faults, _at_ns: u64) {
+        // Torque off and the power stage off, in one frame, whatever the state.
+        self.want = Want::Off;
+        for o in &mut self.outputs[..self.axes] {
+            o.controlword = cw::DISABLE_VOLTAGE;
+            o.target_torque = 0;
+        }
+        let _ = self
+            .bus
+            .exchange(&self.outputs[..self.axes], &mut self.inputs[..self.axes]);
+    }
+
+    fn shutdown(&mut self) {
+        let _ = self.transition(Want::Off);
+    }
+
+    fn write(&mut self, output: &[f64], _at_ns: u64) -> Result<Written, DeviceError> {
+        let mut limited = false;
+        for i in 0..self.axes {
+            let u = output[i].clamp(-self.limit[i], self.limit[i]);
+            limited |= u != output[i];
+            let (word, _) = self.masters[i].step(self.inputs[i].statusword, self.want);
+            self.outputs[i].controlword = word;
+            self.outputs[i].target_torque = pdo::target_torque(u, self.bus.rated_n_m[i]);
+        }
+        self.exchange()?;
+        for i in 0..self.axes {
+            health::check_axis(i, &self.inputs[i], self.want == Want::Enabled)?;
+        }
+        Ok(Written { limited })
+    }
+
+    fn read(&mut self, counts: &mut [u32], _at_ns: u64) -> Result<(), DeviceError> {
+        // Outside a write (the handshake): a frame of its own.
+        if !self.unread {
+            self.exchange()?;
+        }
+        self.unread = false;
+        for i in 0..self.axes {
+            health::check_axis(i, &self.inputs[i], self.want == Want::Enabled)?;
+            counts[i] = pdo::counts(self.inputs[i].position);
+        }
+        Ok(())
+    }
+}
