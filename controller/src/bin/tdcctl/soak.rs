@@ -722,21 +722,16 @@ fn run_preset(
             log_path.display()
         )),
     }
-    // Every fault whose time came must have been met as documented.
-    let period_s = preset.controller.period_s;
+    // Every session-ending fault whose time came must have been met as documented (a
+    // ridden-through one that ended a session is an unexplained end, already a failure).
     for f in &faults {
-        let passed = f.at_s + f.duration_s + 1.0 <= sim_s;
-        match (&f.ends_with, f.met_at_cycle) {
-            (Some(w), None) if passed => r.failures.push(format!(
+        if let (Some(w), None) = (&f.ends_with, f.met_at_cycle)
+            && f.at_s + f.duration_s + 1.0 <= sim_s
+        {
+            r.failures.push(format!(
                 "{} on axis {} at {} s did not end the session with \"{w}\" within {REACTION_CYCLES} cycles",
                 f.kind, f.axis, f.at_s
-            )),
-            (None, _) => {
-                // Ridden through: no session ended in its window (one that did is an
-                // unexplained end, already a failure).
-                let _ = period_s;
-            }
-            _ => {}
+            ));
         }
     }
     r.faults = faults;
