@@ -437,7 +437,7 @@ fn an_ethercat_section_loads_and_a_bad_one_is_refused_naming_the_key() {
     let e = p.ethercat.expect("the section");
     assert_eq!(e.interface(), "ecm0");
     assert_eq!(e.pdu_timeout_ns, 2_000_000, "two periods by default");
-    assert_eq!((e.max_lost_frames, e.distributed_clocks), (2, true));
+    assert_eq!((e.max_lost_frames, e.distributed_clocks), (2, false));
     assert_eq!(
         (
             e.axis[0].vendor_id,
@@ -447,7 +447,11 @@ fn an_ethercat_section_loads_and_a_bad_one_is_refused_naming_the_key() {
         (0x29c, 0x03b1_1002, None)
     );
     assert!(tdc_tests::preset("pendulum", &[]).ethercat.is_none());
-    let cases: [(String, &[&str]); 7] = [
+    let cases: [(String, &[&str]); 8] = [
+        (
+            bus(good, "distributed_clocks=true, "),
+            &["ethercat.distributed_clocks", "true", "must be false"],
+        ),
         (
             "ethercat={interface=\"eth 1\", axis=[]}".into(),
             &["ethercat.interface", "\"eth 1\"", "[A-Za-z0-9_.:-]"],

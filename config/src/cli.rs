@@ -58,3 +58,31 @@ impl PresetArgs {
         overrides
     }
 }
+
+/// The process' log, as every binary of the project sets it up: to stderr, filtered by
+/// `RUST_LOG` (default `info`); `TDC_LOG_FORMAT=json` writes one JSON object a line,
+/// `text` (the default) colours only on a terminal and never with `NO_COLOR` set.
+/// `Err` names a bad `TDC_LOG_FORMAT` and what is allowed.
+pub fn init_logging() -> Result<(), String> {
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr);
+    match std::env::var("TDC_LOG_FORMAT").as_deref() {
+        Ok("json") => builder.json().init(),
+        Ok("text") | Err(std::env::VarError::NotPresent) => {
+            use std::io::IsTerminal as _;
+            let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
+            builder.with_ansi(colour).init();
+        }
+        Ok(other) => {
+            return Err(format!(
+                "TDC_LOG_FORMAT={other:?}: must be \"text\" or \"json\""
+            ));
+        }
+        Err(e) => return Err(format!("TDC_LOG_FORMAT: {e}")),
+    }
+    Ok(())
+}

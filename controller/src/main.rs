@@ -913,29 +913,9 @@ fn raise_estop(preset: &Preset) -> Result<EndingKind, AppError> {
 }
 
 fn main() -> ExitCode {
-    // RUST_LOG filters (default `info`); TDC_LOG_FORMAT=json writes one JSON object a
-    // line; colour only on a terminal, and never with NO_COLOR set.
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr);
-    match std::env::var("TDC_LOG_FORMAT").as_deref() {
-        Ok("json") => builder.json().init(),
-        Ok("text") | Err(std::env::VarError::NotPresent) => {
-            use std::io::IsTerminal as _;
-            let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
-            builder.with_ansi(colour).init();
-        }
-        Ok(other) => {
-            eprintln!("error: TDC_LOG_FORMAT={other:?}: must be \"text\" or \"json\"");
-            return ExitCode::from(2);
-        }
-        Err(e) => {
-            eprintln!("error: TDC_LOG_FORMAT: {e}");
-            return ExitCode::from(2);
-        }
+    if let Err(e) = config::cli::init_logging() {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
     }
     let cli = Cli::parse();
     let stop = Arc::new(AtomicBool::new(false));

@@ -9,16 +9,16 @@
 use std::time::{Duration, Instant};
 
 use config::EthercatParams;
-use ethercrab::std::{ethercat_now, tx_rx_task_io_uring};
+use ethercrab::std::ethercat_now;
 use ethercrab::subdevice_group::Op;
 use ethercrab::{
     DefaultLock, MainDevice, MainDeviceConfig, PduStorage, RetryBehaviour, SubDeviceGroup, Timeouts,
 };
-use futures_lite::future::block_on;
 use hal::MAX_AXES;
 
 use crate::health::{Exchange, Expected, Found, check_identity};
 use crate::pdo::{Inputs, MODE_CST, Outputs, RX_BYTES, RX_MAPPING, TX_BYTES, TX_MAPPING};
+use crate::wire::Wire;
 
 /// SubDevices on the bus at most (a power of two, for ethercrab's maps).
 const MAX_SUBDEVICES: usize = 8;
@@ -32,12 +32,14 @@ static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
 /// The bus in OP.
 pub struct Bus {
     md: &'static MainDevice<'static>,
+    wire: Wire,
     group: SubDeviceGroup<MAX_SUBDEVICES, PDI_LEN, DefaultLock, Op>,
     axes: usize,
     /// Each axis' SubDevice, by its index in the group (its bus position).
     index: [usize; MAX_AXES],
     /// Each axis' rated torque, N·m (the preset's, or the drive's 0x6076).
     pub rated_n_m: [f64; MAX_AXES],
+    found: Vec<Found>,
 }
 
 impl std::fmt::Debug for Bus {
@@ -45,6 +47,7 @@ impl std::fmt::Debug for Bus {
         f.debug_struct("Bus")
             .field("axes", &self.axes)
             .field("index", &&self.index[..self.axes])
+            .field("wire", &self.wire)
             .finish_non_exhaustive()
     }
 }
@@ -58,15 +61,17 @@ impl Bus {
         let (tx, rx, pdu_loop) = PDU_STORAGE
             .try_split()
             .map_err(|()| "the EtherCAT bus is started once per process".to_owned())?;
-        let name = iface.clone();
-        std::thread::Builder::new()
-            .name("ecat-txrx".into())
-            .spawn(move || {
-                if let Err(e) = tx_rx_task_io_uring(&name, tx, rx) {
-                    tracing::error!("{name}: the EtherCAT frame loop ended: {e}");
-                }
-            })
-            .map_err(|e| format!("cannot start the frame thread: {e}"))?;
+        let mut wire = Wire::open(&iface, tx, rx).map_err(|e| match e.raw_os_error() {
+            Some(libc::ENODEV) | Some(libc::ENXIO) => format!(
+                "ethercat.interface = {iface:?}: no such network interface here (ip link \
+                 lists them)"
+            ),
+            Some(libc::EPERM) => format!(
+                "{iface}: a raw socket needs CAP_NET_RAW (run as root, or setcap \
+                 cap_net_raw+ep on the binary): {e}"
+            ),
+            _ => format!("{iface}: cannot open a raw EtherCAT socket: {e}"),
+        })?;
         let md: &'static MainDevice<'static> = Box::leak(Box::new(MainDevice::new(
             pdu_loop,
             Timeouts {
@@ -81,7 +86,8 @@ impl Bus {
                 retry_behaviour: RetryBehaviour::None,
             },
         )));
-        let group = block_on(md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now))
+        let group = wire
+            .block_on(md.init_single_group::<MAX_SUBDEVICES, PDI_LEN>(ethercat_now))
             .map_err(|e| at("discovering the SubDevices", e))?;
         let found: Vec<Found> = group
             .iter(md)
@@ -126,7 +132,7 @@ impl Bus {
                 .subdevice(md, index[i])
                 .map_err(|e| at(&format!("axis {i}"), e))?;
             let axis = |what: &str, e| at(&format!("axis {i} ({}): {what}", names[i]), e);
-            block_on(async {
+            wire.block_on(async {
                 sd.sdo_write(0x1C12, 0, 0u8).await?;
                 sd.sdo_write(0x1C13, 0, 0u8).await?;
                 sd.sdo_write_array(0x1600, RX_MAPPING).await?;
@@ -139,7 +145,8 @@ impl Bus {
             rated_n_m[i] = match params.axis[i].rated_torque_n_m {
                 Some(t) => t,
                 None => {
-                    let mnm: u32 = block_on(sd.sdo_read(0x6076, 0))
+                    let mnm: u32 = wire
+                        .block_on(sd.sdo_read(0x6076, 0))
                         .map_err(|e| axis("reading the rated torque 0x6076", e))?;
                     if mnm == 0 {
                         return Err(format!(
@@ -152,14 +159,20 @@ impl Bus {
                 }
             };
         }
-        let group = block_on(group.into_safe_op(md)).map_err(|e| at("PRE-OP -> SAFE-OP", e))?;
-        let group = block_on(group.request_into_op(md)).map_err(|e| at("SAFE-OP -> OP", e))?;
+        let group = wire
+            .block_on(group.into_safe_op(md))
+            .map_err(|e| at("PRE-OP -> SAFE-OP", e))?;
+        let group = wire
+            .block_on(group.request_into_op(md))
+            .map_err(|e| at("SAFE-OP -> OP", e))?;
         let mut bus = Self {
             md,
+            wire,
             group,
             axes,
             index,
             rated_n_m,
+            found,
         };
         // OP once the SubDevices have had valid outputs: cycle with the outputs off.
         let off = [Outputs {
@@ -194,7 +207,7 @@ impl Bus {
                 return Exchange::Lost;
             }
         }
-        let r = match block_on(self.group.tx_rx(self.md)) {
+        let r = match self.wire.block_on(self.group.tx_rx(self.md)) {
             Ok(r) => r,
             Err(_) => return Exchange::Lost,
         };
@@ -209,6 +222,16 @@ impl Bus {
             working_counter: r.working_counter,
             all_op: r.all_op(),
         }
+    }
+
+    /// The wire's counts: replies that matched no waiting frame, failed sends.
+    pub fn wire(&self) -> &Wire {
+        &self.wire
+    }
+
+    /// Each axis' SubDevice as found at start-up, by bus position.
+    pub fn found(&self) -> &[Found] {
+        &self.found
     }
 
     /// The working counter a good frame comes back with: 3 per SubDevice (read +1,

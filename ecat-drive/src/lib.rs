@@ -22,3 +22,5 @@ pub mod cia402;
 pub mod device;
 pub mod health;
 pub mod pdo;
+#[cfg(feature = "bus")]
+pub mod wire;

@@ -25,8 +25,9 @@ use std::time::Duration;
 use clap::Parser;
 use config::ConfigError;
 use config::runtime::Mode;
-use hal::ipc::{Answer, DeviceEnd, IpcConfig, IpcError, Pacing, ServeSettings};
-use hal::{DriveDevice, DriveEvent, DriveServer, MockDrive, MockSettings};
+use hal::ipc::process::{ProcessError, ProcessSettings, serve_process};
+use hal::ipc::{Answer, IpcConfig, Pacing, ServeSettings};
+use hal::{DriveDevice, DriveServer, MockDrive, MockSettings};
 use plant_sim::SimPlant;
 
 /// Serves a preset's simulated plant on the HAL channels (iceoryx2 shared memory).
@@ -82,11 +83,7 @@ enum AppError {
     #[error(transparent)]
     Drive(#[from] hal::handshake::ConfigInvalid),
     #[error(transparent)]
-    Ipc(#[from] IpcError),
-    #[error("serving stopped: {0}")]
-    Serve(hal::HalError),
-    #[error(transparent)]
-    Rt(#[from] hal::rt::RtError),
+    Serve(#[from] ProcessError),
     #[error("cannot install the Ctrl-C handler: {0}")]
     Signal(#[from] ctrlc::Error),
 }
@@ -153,75 +150,27 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
 fn serve<D: DriveDevice>(
     preset: &config::Preset,
     ipc: &IpcConfig,
-    mut server: DriveServer<D>,
+    server: DriveServer<D>,
     settings: &ServeSettings,
     stop: &AtomicBool,
     realtime: bool,
     watchdog: Option<f64>,
 ) -> Result<(), AppError> {
-    let mut end = DeviceEnd::open(ipc)?;
-    // In real time the drive side needs the same scheduling as the controller's loop:
-    // this thread serves, so it gets the preset's [runtime] settings, checked.
-    let _rt_guard = if realtime {
-        let (preflight, guard) = hal::rt::apply(&preset.runtime.rt_settings())?;
-        hal::rt::log_preflight(&preflight);
-        Some(guard)
-    } else {
-        None
+    let process = ProcessSettings {
+        ipc: ipc.clone(),
+        serve: settings.clone(),
+        rt: realtime.then(|| preset.runtime.rt_settings()),
+        label: preset.name().to_owned(),
+        watchdog_s: watchdog,
     };
-    tracing::info!(
-        preset = preset.name(),
-        drive = %server.identity(),
-        service_prefix = end.service_prefix(),
-        mode = if realtime { "realtime" } else { "lockstep" },
-        watchdog_ms = watchdog.map(|w| w * 1e3),
-        "serving"
-    );
-    // Events go through a lock-free queue to a logger thread: the serving thread never
-    // formats or logs.
-    let (mut events, mut log_rx) = rtrb::RingBuffer::<DriveEvent>::new(256);
-    let own = *server.config();
-    let prefix = end.service_prefix().to_owned();
-    let done = Arc::new(AtomicBool::new(false));
-    let logger_done = Arc::clone(&done);
-    let logger = std::thread::Builder::new()
-        .name("drive-events".into())
-        .spawn(move || {
-            loop {
-                let finished = logger_done.load(Ordering::Acquire);
-                while let Ok(e) = log_rx.pop() {
-                    log_event(&e, &own, &prefix);
-                }
-                if finished {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        })
-        .map_err(|e| AppError::Arg(format!("cannot start the logger thread: {e}")))?;
-    // The emergency stop: the prefix's e-stop event, or SIGUSR1 to this process.
-    let estop = Arc::new(AtomicBool::new(false));
-    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&estop))
-        .map_err(|e| AppError::Arg(format!("cannot install the SIGUSR1 handler: {e}")))?;
-    let _watcher = hal::ipc::estop::EstopWatcher::start(ipc, Arc::clone(&estop))?;
-    let mut lost = 0u64;
     // The preset's transport faults (drills): answers withheld, delayed, or the
     // process killed, on the drive's clock.
     let drills = plant_sim::TransportFaults::from_preset(preset);
     if drills.any() {
         tracing::warn!("fault drill: the preset schedules transport faults (plant.fault)");
     }
-    let result = end.serve_with(
-        &mut server,
-        settings,
-        stop,
-        &estop,
-        &mut |e| {
-            if events.push(*e).is_err() {
-                lost += 1;
-            }
-        },
-        &mut |command| match drills.answer(command.stamp_ns) {
+    serve_process(server, &process, stop, &mut |command| {
+        match drills.answer(command.stamp_ns) {
             plant_sim::Drill::Send => Answer::Send,
             plant_sim::Drill::Withhold => Answer::Withhold,
             plant_sim::Drill::Delay(ns) => Answer::Delay(ns),
@@ -230,88 +179,15 @@ fn serve<D: DriveDevice>(
                 let _ = signal_hook::low_level::raise(signal_hook::consts::SIGKILL);
                 Answer::Withhold
             }
-        },
-    );
-    drop(end);
-    drop(_watcher);
-    done.store(true, Ordering::Release);
-    let _ = logger.join();
-    let report = result.map_err(AppError::Serve)?;
-    if lost > 0 {
-        tracing::warn!(lost, "drive events lost (the logger fell behind)");
-    }
-    tracing::info!(
-        commands = report.commands,
-        handshakes = report.handshakes,
-        sessions = report.sessions,
-        watchdog_trips = report.watchdog_trips,
-        poll_us_per_command = format!("{:.1}", report.poll_us_per_command()),
-        "stopped: device shut down, services released"
-    );
+        }
+    })?;
     Ok(())
 }
 
-fn log_event(e: &DriveEvent, own: &hal::DriveConfig, prefix: &str) {
-    match e {
-        DriveEvent::SessionAccepted { controller, .. } => {
-            tracing::info!(controller = %controller, "session accepted; lifecycle: configure");
-        }
-        DriveEvent::SessionRefused {
-            controller,
-            requested,
-            ..
-        } => {
-            let diffs = hal::handshake::differences(own, requested);
-            tracing::error!(
-                controller = %controller,
-                "session refused: {}",
-                hal::handshake::describe(
-                    &format!("controller on prefix {prefix}"),
-                    "this drive",
-                    &diffs
-                )
-            );
-        }
-        DriveEvent::ConfigureFailed { error } => {
-            tracing::error!("lifecycle: configure failed: {error}");
-        }
-        DriveEvent::Activated => tracing::info!("lifecycle: activate"),
-        DriveEvent::Deactivated => tracing::info!("lifecycle: deactivate"),
-        DriveEvent::SafeStop { reason, .. } => {
-            tracing::warn!("lifecycle: safe stop ({reason})");
-        }
-        DriveEvent::DeviceFailed { error } => tracing::error!("lifecycle: error: {error}"),
-        DriveEvent::EmergencyStop => {
-            tracing::warn!("emergency stop: safe output until the next session");
-        }
-        DriveEvent::Shutdown => tracing::info!("lifecycle: shutdown"),
-    }
-}
-
 fn main() -> ExitCode {
-    // RUST_LOG filters (default `info`); TDC_LOG_FORMAT=json writes one JSON object a
-    // line; colour only on a terminal, and never with NO_COLOR set.
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr);
-    match std::env::var("TDC_LOG_FORMAT").as_deref() {
-        Ok("json") => builder.json().init(),
-        Ok("text") | Err(std::env::VarError::NotPresent) => {
-            use std::io::IsTerminal as _;
-            let colour = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
-            builder.with_ansi(colour).init();
-        }
-        Ok(other) => {
-            eprintln!("error: TDC_LOG_FORMAT={other:?}: must be \"text\" or \"json\"");
-            return ExitCode::from(2);
-        }
-        Err(e) => {
-            eprintln!("error: TDC_LOG_FORMAT: {e}");
-            return ExitCode::from(2);
-        }
+    if let Err(e) = config::cli::init_logging() {
+        eprintln!("plant-sim: error: {e}");
+        return ExitCode::from(2);
     }
     let cli = Cli::parse();
     let stop = Arc::new(AtomicBool::new(false));

@@ -124,11 +124,21 @@ pub(super) fn ethercat(
             gear_ratio: gear,
         };
     }
+    // SYNC0 needs the DC group typestate and tx_rx_dc in the cycle, which ecat-drive
+    // does not drive yet: refuse rather than run free while the preset says synchronised.
+    if raw.distributed_clocks == Some(true) {
+        return Err(c.fail(
+            "ethercat.distributed_clocks",
+            true,
+            "must be false (or absent): ecat-drive does not configure distributed clocks \
+             yet; the SubDevices run synchronised to the frames (SM-synchronous)",
+        ));
+    }
     Ok(EthercatParams {
         interface: fixed_name(&raw.interface),
         pdu_timeout_ns: (pdu_ms * 1e6).round() as u64,
         max_lost_frames: max_lost,
-        distributed_clocks: raw.distributed_clocks.unwrap_or(true),
+        distributed_clocks: false,
         axis,
     })
 }

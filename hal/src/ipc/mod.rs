@@ -39,8 +39,10 @@
 //!
 //! - [`ControllerEnd`] implements [`DriveBackend`](crate::DriveBackend).
 //! - [`DeviceEnd`] is the library API of a drive process: [`DeviceEnd::serve`] a
-//!   [`DriveServer`](crate::DriveServer) in lockstep or real time. `plant-sim` is its
-//!   first user.
+//!   [`DriveServer`](crate::DriveServer) in lockstep or real time;
+//!   [`process::serve_process`] is the whole body of a drive process around it
+//!   (real-time set-up, e-stop, lifecycle log), which `plant-sim` and `ecat-drive`
+//!   share.
 //!
 //! The emergency stop is the event service `P/estop`: any process of the same user may
 //! notify it ([`estop::raise`]); each end watches it on a thread of its own
@@ -55,6 +57,7 @@ mod controller_end;
 mod device_end;
 mod endpoint;
 pub mod estop;
+pub mod process;
 pub mod setpoint;
 pub mod stream;
 

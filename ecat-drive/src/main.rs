@@ -1,0 +1,145 @@
+//! The `ecat-drive` binary: brings the preset's EtherCAT bus up to OP and serves its
+//! CiA 402 axes on the HAL's shared-memory channels until stopped, exactly as plant-sim
+//! serves a simulated plant. The controller cannot tell them apart but by the identity
+//! in the handshake.
+//!
+//! ```text
+//! ecat-drive [--config PRESET.toml | --preset NAME] [--set KEY=VALUE]...
+//!            [--watchdog-ms MS] [--wake-early-us US] [--spin-us US]
+//! ```
+//!
+//! Start-up refuses, naming the key or the SubDevice: a preset without `[ethercat]`, an
+//! interface that does not exist, no raw-socket permission, a SubDevice missing at its
+//! bus position or with another identity, a mapping the drive refuses, a bus that does
+//! not reach OP. Ctrl-C or SIGTERM stops it: every axis is disabled, the services are
+//! released, and it exits 0.
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use clap::Parser;
+use config::ConfigError;
+use config::runtime::Mode;
+use ecat_drive::bus::Bus;
+use ecat_drive::device::EthercatDrive;
+use hal::ipc::process::{ProcessError, ProcessSettings, serve_process};
+use hal::ipc::{Answer, IpcConfig, Pacing, ServeSettings};
+use hal::{DriveServer, Identity};
+
+/// Serves a preset's EtherCAT CiA 402 axes on the HAL channels (iceoryx2 shared memory).
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(flatten)]
+    preset: config::cli::PresetArgs,
+    /// Watchdog: with no fresh command for this long while enabled, hold the safe
+    /// output and report the watchdog fault. 0 disables it. Default: the preset's
+    /// runtime.watchdog_ms in real time, none in lockstep.
+    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
+    watchdog_ms: Option<f64>,
+    /// Busy-poll this long for the next command before blocking, µs (lockstep).
+    #[arg(long, value_name = "US", default_value_t = 100)]
+    spin_us: u64,
+    /// Real time: wake this long before the next command is due and poll, µs.
+    #[arg(long, value_name = "US", default_value_t = 200)]
+    wake_early_us: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+enum AppError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(
+        "preset {0}: it has no [ethercat] section, so there is no bus to serve \
+         (docs/ethercat.md has the section; plant-sim serves simulated plants)"
+    )]
+    NoBus(String),
+    #[error("--watchdog-ms {0}: must be a finite number of ms, 0 to 60000")]
+    Watchdog(f64),
+    #[error("the EtherCAT bus: {0}")]
+    Bus(String),
+    #[error(transparent)]
+    Drive(#[from] hal::handshake::ConfigInvalid),
+    #[error(transparent)]
+    Serve(#[from] ProcessError),
+    #[error("cannot install the Ctrl-C handler: {0}")]
+    Signal(#[from] ctrlc::Error),
+}
+
+fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
+    let preset = cli.preset.load(&[])?;
+    let Some(params) = preset.ethercat else {
+        return Err(AppError::NoBus(preset.name().to_owned()));
+    };
+    let realtime = preset.runtime.mode == Mode::Realtime;
+    let watchdog = match cli.watchdog_ms {
+        Some(ms) if !(ms.is_finite() && (0.0..=60_000.0).contains(&ms)) => {
+            return Err(AppError::Watchdog(ms));
+        }
+        Some(0.0) => None,
+        Some(ms) => Some(ms / 1000.0),
+        None if realtime => preset.runtime.watchdog_s,
+        None => None,
+    };
+    let axes = preset.drive.axes;
+    let names: Vec<&str> = preset.drive.axis[..axes].iter().map(|a| a.name()).collect();
+    let bus = Bus::start(&params, axes, &names).map_err(AppError::Bus)?;
+    let first = bus
+        .found()
+        .first()
+        .map_or("?", |f| f.name.as_str())
+        .to_owned();
+    tracing::info!(
+        interface = params.interface(),
+        axes,
+        subdevices = bus.found().len(),
+        "bus in OP"
+    );
+    let device = EthercatDrive::new(bus, axes, params.max_lost_frames);
+    let server = DriveServer::new(
+        device,
+        preset.drive_config(),
+        Identity::new(&format!("ecat-drive {first}"), env!("CARGO_PKG_VERSION")),
+        watchdog.map(|w| (w * 1e9).round() as u64),
+    )?;
+    let mut serve = ServeSettings::new(if realtime {
+        Pacing::Realtime
+    } else {
+        Pacing::Lockstep
+    });
+    serve.wake_early = Duration::from_micros(cli.wake_early_us);
+    let process = ProcessSettings {
+        ipc: IpcConfig {
+            service_prefix: preset.runtime.service_prefix().to_owned(),
+            spin: Duration::from_micros(cli.spin_us),
+        },
+        serve,
+        rt: realtime.then(|| preset.runtime.rt_settings()),
+        label: preset.name().to_owned(),
+        watchdog_s: watchdog,
+    };
+    serve_process(server, &process, stop, &mut |_| Answer::Send)?;
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    if let Err(e) = config::cli::init_logging() {
+        eprintln!("ecat-drive: error: {e}");
+        return ExitCode::from(2);
+    }
+    let cli = Cli::parse();
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    let result = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .map_err(AppError::from)
+        .and_then(|()| run(&cli, &stop));
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ecat-drive: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
