@@ -27,6 +27,9 @@ const MAX_PDU_DATA: usize = PduStorage::element_size(1100);
 /// Process data of the group, bytes: every axis' inputs and outputs.
 const PDI_LEN: usize = MAX_SUBDEVICES * (RX_BYTES + TX_BYTES);
 
+/// How long a frame may take to come back during start-up.
+const START_PDU_TIMEOUT: Duration = Duration::from_millis(100);
+
 static PDU_STORAGE: PduStorage<MAX_FRAMES, MAX_PDU_DATA> = PduStorage::new();
 
 /// The bus in OP.
@@ -40,6 +43,8 @@ pub struct Bus {
     /// Each axis' rated torque, N·m (the preset's, or the drive's 0x6076).
     pub rated_n_m: [f64; MAX_AXES],
     found: Vec<Found>,
+    /// How long the cyclic frame may take to come back.
+    pdu_timeout: Duration,
 }
 
 impl std::fmt::Debug for Bus {
@@ -75,7 +80,10 @@ impl Bus {
         let md: &'static MainDevice<'static> = Box::leak(Box::new(MainDevice::new(
             pdu_loop,
             Timeouts {
-                pdu: Duration::from_nanos(params.pdu_timeout_ns),
+                // Start-up frames (discovery, SDO, transitions) may take long on a
+                // loaded or emulated bus; the cyclic exchange has its own, shorter
+                // bound (`pdu_timeout_ms`, in `exchange`).
+                pdu: START_PDU_TIMEOUT.max(Duration::from_nanos(params.pdu_timeout_ns)),
                 state_transition: Duration::from_secs(5),
                 mailbox_response: Duration::from_secs(1),
                 wait_loop_delay: Duration::from_millis(1),
@@ -173,6 +181,7 @@ impl Bus {
             index,
             rated_n_m,
             found,
+            pdu_timeout: Duration::from_nanos(params.pdu_timeout_ns),
         };
         // OP once the SubDevices have had valid outputs: cycle with the outputs off.
         let off = [Outputs {
@@ -207,9 +216,12 @@ impl Bus {
                 return Exchange::Lost;
             }
         }
-        let r = match self.wire.block_on(self.group.tx_rx(self.md)) {
-            Ok(r) => r,
-            Err(_) => return Exchange::Lost,
+        let r = match self
+            .wire
+            .block_on_within(self.group.tx_rx(self.md), self.pdu_timeout)
+        {
+            Some(Ok(r)) => r,
+            Some(Err(_)) | None => return Exchange::Lost,
         };
         for i in 0..self.axes {
             if let Ok(sd) = self.group.subdevice(self.md, self.index[i])

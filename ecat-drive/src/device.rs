@@ -5,6 +5,8 @@
 //! [`crate::health`]. Nothing here is EtherCAT-specific to the HAL: it is a device like
 //! `SimPlant`.
 
+use std::time::{Duration, Instant};
+
 use hal::message::{DeviceErrorKind, Faults};
 use hal::{DeviceError, DriveConfig, DriveDevice, MAX_AXES, Written};
 
@@ -13,8 +15,18 @@ use crate::cia402::{Master, Progress, Want, cw};
 use crate::health::{self, Fresh};
 use crate::pdo::{self, Inputs, MODE_CST, Outputs};
 
-/// How many cycles (of about a millisecond) a lifecycle transition may take.
-pub const TRANSITION_CYCLES: u32 = 500;
+/// How long a transition of the handshake or of a disable may take (frames a
+/// millisecond apart).
+pub const TRANSITION_LIMIT: Duration = Duration::from_millis(500);
+
+/// How long the enable may take. It is answered within the controller's enabling
+/// exchange, whose deadline is the preset's `runtime.feedback_deadline_ms` (5 ms by
+/// default): the handshake has already brought every axis to SWITCHED ON, so what is
+/// left is one CiA 402 transition, driven with frames back to back.
+pub const ENABLE_LIMIT: Duration = Duration::from_millis(4);
+
+/// Frames of a slow transition come this far apart.
+const PACE: Duration = Duration::from_millis(1);
 
 #[derive(Debug)]
 pub struct EthercatDrive {
@@ -64,11 +76,17 @@ impl EthercatDrive {
         Ok(())
     }
 
-    /// Steps every axis' state machine toward `want`, a frame a cycle, until all are
-    /// there: bounded by [`TRANSITION_CYCLES`].
-    fn transition(&mut self, want: Want) -> Result<(), DeviceError> {
+    /// Steps every axis' state machine toward `want`, a frame every `pace`, until all
+    /// are there: bounded by `limit`.
+    fn transition(
+        &mut self,
+        want: Want,
+        pace: Duration,
+        limit: Duration,
+    ) -> Result<(), DeviceError> {
         self.want = want;
-        for _ in 0..TRANSITION_CYCLES {
+        let began = Instant::now();
+        while began.elapsed() < limit {
             let mut done = true;
             for i in 0..self.axes {
                 let (word, p) = self.masters[i].step(self.inputs[i].statusword, want);
@@ -84,11 +102,17 @@ impl EthercatDrive {
                 return Ok(());
             }
             self.exchange()?;
-            std::thread::sleep(std::time::Duration::from_millis(1));
+            if !pace.is_zero() {
+                std::thread::sleep(pace);
+            }
         }
         Err(DeviceError::new(
             DeviceErrorKind::Timeout,
-            "a CiA 402 transition did not complete within 500 cycles",
+            if want == Want::Enabled {
+                "CiA 402: not OPERATION ENABLED within 4 ms of the enable"
+            } else {
+                "CiA 402: a transition did not complete within 500 ms"
+            },
         ))
     }
 }
@@ -106,15 +130,15 @@ impl DriveDevice for EthercatDrive {
         }
         // The first inputs, then switched on: an enable takes one transition.
         self.exchange()?;
-        self.transition(Want::Disabled)
+        self.transition(Want::Disabled, PACE, TRANSITION_LIMIT)
     }
 
     fn activate(&mut self) -> Result<(), DeviceError> {
-        self.transition(Want::Enabled)
+        self.transition(Want::Enabled, Duration::ZERO, ENABLE_LIMIT)
     }
 
     fn deactivate(&mut self) -> Result<(), DeviceError> {
-        self.transition(Want::Disabled)
+        self.transition(Want::Disabled, PACE, TRANSITION_LIMIT)
     }
 
     fn safe_stop(&mut self, _reason: Faults, _at_ns: u64) {
@@ -130,7 +154,7 @@ impl DriveDevice for EthercatDrive {
     }
 
     fn shutdown(&mut self) {
-        let _ = self.transition(Want::Off);
+        let _ = self.transition(Want::Off, PACE, TRANSITION_LIMIT);
     }
 
     fn write(&mut self, output: &[f64], _at_ns: u64) -> Result<Written, DeviceError> {

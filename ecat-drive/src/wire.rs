@@ -146,6 +146,29 @@ impl Wire {
         }
     }
 
+    /// Runs `fut` as [`Wire::block_on`] does, but gives up after `limit`: `None` then,
+    /// and the future is dropped (ethercrab releases its frame; a reply that comes later
+    /// is counted in [`Wire::unmatched`]). For the cyclic exchange, whose bound is the
+    /// preset's `pdu_timeout_ms`, shorter than the start-up's.
+    pub fn block_on_within<F: Future>(&mut self, fut: F, limit: Duration) -> Option<F::Output> {
+        let deadline = std::time::Instant::now() + limit;
+        let mut fut = pin!(fut);
+        let mut cx = Context::from_waker(Waker::noop());
+        loop {
+            if let Poll::Ready(v) = fut.as_mut().poll(&mut cx) {
+                return Some(v);
+            }
+            self.send_queued();
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return None;
+            }
+            if self.wait(left.min(POLL_STEP)) {
+                self.receive_all();
+            }
+        }
+    }
+
     fn send_queued(&mut self) {
         let fd = self.fd;
         let mut failed = 0;
