@@ -34,9 +34,12 @@ fn refused(out: &Output, parts: &[&str]) {
 /// Runs `ecat-drive ARGS` in a fresh network namespace with the veth pair ecm0 (ours)
 /// and ecm1, and `far` (a shell command) on ecm1.
 fn in_netns(far: &str, args: &[&str]) -> Output {
+    // The far end runs in the background with no stdio of ours (it would hold the
+    // pipes open) and is killed when ecat-drive has ended.
     let script = format!(
         "set -e; ip link add ecm0 type veth peer name ecm1; ip link set lo up; \
-         ip link set ecm0 up; ip link set ecm1 up; {far} \"$0\" \"$@\""
+         ip link set ecm0 up; ip link set ecm1 up; {far} \
+         set +e; \"$0\" \"$@\"; rc=$?; kill $(jobs -p) 2>/dev/null; exit $rc"
     );
     Command::new("unshare")
         .args(["-n", "sh", "-c", &script])
@@ -54,13 +57,12 @@ const PLUG: &str = "python3 -c '
 import socket, os
 s = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(0x88A4))
 s.bind((\"ecm1\", 0))
-os.write(1, b\"plugged\\n\")
 while True:
     f, a = s.recvfrom(2048)
     if a[2] == socket.PACKET_OUTGOING:
         continue
     f = bytearray(f); f[6] |= 2; s.send(bytes(f))
-' > /dev/null & sleep 0.5;";
+' < /dev/null > /dev/null 2>&1 & sleep 0.5;";
 
 #[test]
 fn a_bus_it_cannot_serve_is_refused_at_start_naming_the_key_or_the_subdevice() {

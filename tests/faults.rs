@@ -588,3 +588,30 @@ fn a_push_past_a_soft_limit_and_a_command_slew_trip_with_their_reactions() {
         d.hooks()
     );
 }
+
+#[test]
+fn a_start_far_from_the_trajectory_never_enables_the_drive() {
+    // The arm is left at 0.3 rad (inside the soft limits), where eq. (21) starts at 0: past following_error_max
+    // (0.05 rad) at the enabling cycle. There is no motion to stop, so no controlled
+    // stop toward the reference: nothing is sent enabled, the drive never activates.
+    let d = drill_with(
+        "far-start",
+        "",
+        "lockstep",
+        "2",
+        &["plant.initial_position=[0.3]"],
+    );
+    assert_ne!(d.code, Some(0), "{}", d.log);
+    assert!(
+        d.log.contains("following_error_max") && d.log.contains("immediate safe output"),
+        "{}",
+        d.log
+    );
+    assert!(d.rows.is_empty(), "no cycle ran: {:?}", d.rows.first());
+    assert!(
+        !d.hooks().iter().any(|h| h == "activate"),
+        "{:?}",
+        d.hooks()
+    );
+    assert!(d.latched().ends_with("immediate safe output"), "{}", d.json);
+}

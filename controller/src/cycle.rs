@@ -942,7 +942,17 @@ impl<B: DriveBackend> Controller<B> {
             if goal_trip {
                 self.goal = Goal::Aborted(trip);
             }
-            match trip.limit.reaction() {
+            // At the enabling cycle nothing has moved yet: a start far from the
+            // reference (an axis left elsewhere, a trajectory for another home) has no
+            // motion to stop, and a stop profile from the reference would drive the axis
+            // toward it at once. The drive is never enabled.
+            let reaction = match trip.limit.reaction() {
+                Reaction::ControlledStop if self.supervisor.state() == State::Enabling => {
+                    Reaction::SafeOutput
+                }
+                r => r,
+            };
+            match reaction {
                 Reaction::ControlledStop => {
                     // From the state the law tracked last, one period ago: the stop
                     // reference continues it (position and velocity continuous).
@@ -959,12 +969,14 @@ impl<B: DriveBackend> Controller<B> {
                             .stopping(Cause::GoalAborted(trip), self.cycle, t);
                     } else {
                         self.trip = Some(trip);
-                        self.supervisor.stopping(Cause::Trip(trip), self.cycle, t);
+                        self.supervisor
+                            .stopping(Cause::Trip(trip, reaction), self.cycle, t);
                     }
                 }
                 Reaction::SafeOutput => {
                     self.trip = Some(trip);
-                    self.supervisor.fault(Cause::Trip(trip), self.cycle, t);
+                    self.supervisor
+                        .fault(Cause::Trip(trip, reaction), self.cycle, t);
                     return Err(RunError::Trip {
                         trip,
                         reaction: Reaction::SafeOutput,
@@ -979,7 +991,8 @@ impl<B: DriveBackend> Controller<B> {
             .and_then(|()| self.stall.check(&out.command, &self.position, self.cycle))
         {
             self.trip = Some(trip);
-            self.supervisor.fault(Cause::Trip(trip), self.cycle, t);
+            self.supervisor
+                .fault(Cause::Trip(trip, Reaction::SafeOutput), self.cycle, t);
             return Err(RunError::Trip {
                 trip,
                 reaction: Reaction::SafeOutput,

@@ -691,11 +691,11 @@ impl RowWriter for Mcap {
             "cycle": t.cycle, "t_s": t.t_s, "from": t.from.name(), "to": t.to.name(),
             "cause": t.cause.to_string()
         });
-        if let crate::supervisor::Cause::Trip(trip) = t.cause {
+        if let crate::supervisor::Cause::Trip(trip, reaction) = t.cause {
             msg["trip"] = serde_json::json!({
                 "limit": trip.limit.name(), "axis": trip.axis, "value": trip.value,
                 "bound": trip.bound, "cycle": trip.cycle,
-                "reaction": trip.limit.reaction().name()
+                "reaction": reaction.name()
             });
         }
         self.buf.clear();

@@ -4,7 +4,7 @@ use config::Preset;
 use serde::Serialize;
 
 use crate::cycle::{Goal, TrackingStats, display_unit};
-use crate::envelope::Trip;
+use crate::envelope::{Reaction, Trip};
 use crate::supervisor::{Cause, Supervisor};
 
 #[derive(Debug, Clone, Serialize)]
@@ -134,7 +134,7 @@ pub struct TransitionSummary {
 }
 
 impl TripSummary {
-    pub fn of(trip: &Trip, preset: &Preset) -> Self {
+    pub fn of(trip: &Trip, reaction: Reaction, preset: &Preset) -> Self {
         Self {
             limit: trip.limit.name().to_owned(),
             axis: trip.axis,
@@ -142,7 +142,7 @@ impl TripSummary {
             value: trip.value,
             bound: trip.bound,
             cycle: trip.cycle,
-            reaction: trip.limit.reaction().name().to_owned(),
+            reaction: reaction.name().to_owned(),
         }
     }
 }
@@ -161,7 +161,9 @@ impl SupervisorSummary {
                     to: t.to.name(),
                     cause: t.cause.to_string(),
                     trip: match &t.cause {
-                        Cause::Trip(trip) => Some(TripSummary::of(trip, preset)),
+                        Cause::Trip(trip, reaction) => {
+                            Some(TripSummary::of(trip, *reaction, preset))
+                        }
                         _ => None,
                     },
                 })

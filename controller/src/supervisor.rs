@@ -21,7 +21,7 @@
 use hal::HalError;
 use hal::message::{Faults, WireDeviceError};
 
-use crate::envelope::Trip;
+use crate::envelope::{Reaction, Trip};
 
 /// The supervisor's states.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -71,8 +71,8 @@ pub enum Cause {
     DriveEnabled,
     /// The drive answered the enabling command without enabling.
     NotEnabled,
-    /// The envelope tripped.
-    Trip(Trip),
+    /// The envelope tripped, with the reaction taken.
+    Trip(Trip, Reaction),
     /// The drive reported a fault.
     DriveFault {
         faults: Faults,
@@ -114,7 +114,7 @@ impl core::fmt::Display for Cause {
             Self::Enable => f.write_str("enable"),
             Self::DriveEnabled => f.write_str("the drive reports enabled"),
             Self::NotEnabled => f.write_str("the drive did not enable on the enabling command"),
-            Self::Trip(t) => write!(f, "envelope: {t}: {}", t.limit.reaction().name()),
+            Self::Trip(t, r) => write!(f, "envelope: {t}: {}", r.name()),
             Self::DriveFault { faults, error } if error.is_none() => {
                 write!(f, "drive fault: {faults}")
             }
@@ -388,11 +388,11 @@ mod tests {
         s.enable(0, 0.0).expect("from disabled");
         s.answered(true, 0, 0.0);
         assert_eq!(s.state(), State::Enabled);
-        s.stopping(Cause::Trip(trip()), 7, 0.007);
+        s.stopping(Cause::Trip(trip(), Reaction::ControlledStop), 7, 0.007);
         assert_eq!(s.state(), State::Stopping);
         s.at_rest(300, 0.3);
         assert_eq!(s.state(), State::Faulted, "a trip's stop ends latched");
-        assert!(matches!(s.latched(), Some(Cause::Trip(_))));
+        assert!(matches!(s.latched(), Some(Cause::Trip(..))));
         // Nothing but a reset leaves Faulted.
         assert_eq!(
             s.enable(301, 0.301),
@@ -403,7 +403,7 @@ mod tests {
         );
         s.fault(Cause::EmergencyStop, 302, 0.302);
         assert!(
-            matches!(s.latched(), Some(Cause::Trip(_))),
+            matches!(s.latched(), Some(Cause::Trip(..))),
             "the first fault stays latched"
         );
         s.reset(303, 0.303).expect("from faulted");

@@ -236,6 +236,19 @@ impl Bus {
         }
     }
 
+    /// One frame with these outputs, sent and not waited for (the safe stop): its
+    /// answer, if any, is dropped.
+    pub fn send(&mut self, outputs: &[Outputs]) {
+        for i in 0..self.axes {
+            if let Ok(sd) = self.group.subdevice(self.md, self.index[i]) {
+                let _ = outputs[i].write(&mut sd.outputs_raw_mut());
+            }
+        }
+        let _ = self
+            .wire
+            .block_on_within(self.group.tx_rx(self.md), Duration::ZERO);
+    }
+
     /// The wire's counts: replies that matched no waiting frame, failed sends.
     pub fn wire(&self) -> &Wire {
         &self.wire

@@ -40,6 +40,9 @@ pub struct EthercatDrive {
     limit: [f64; MAX_AXES],
     /// The inputs of the last frame have not been read yet.
     unread: bool,
+    /// The last exchange failed with this: `read` reports it without another frame
+    /// (which, on a broken wire, would cost another PDU timeout).
+    failed: Option<DeviceError>,
 }
 
 impl EthercatDrive {
@@ -58,6 +61,7 @@ impl EthercatDrive {
             inputs: [Inputs::default(); MAX_AXES],
             limit: [0.0; MAX_AXES],
             unread: false,
+            failed: None,
         }
     }
 
@@ -71,7 +75,11 @@ impl EthercatDrive {
         let e = self
             .bus
             .exchange(&self.outputs[..self.axes], &mut self.inputs[..self.axes]);
-        let fresh = self.health.check(e)?;
+        let fresh = self
+            .health
+            .check(e)
+            .inspect_err(|e| self.failed = Some(*e))?;
+        self.failed = None;
         self.unread = fresh == Fresh::Yes || self.unread;
         Ok(())
     }
@@ -109,9 +117,9 @@ impl EthercatDrive {
         Err(DeviceError::new(
             DeviceErrorKind::Timeout,
             if want == Want::Enabled {
-                "CiA 402: not OPERATION ENABLED within 4 ms of the enable"
+                health::ENABLE_TIMEOUT
             } else {
-                "CiA 402: a transition did not complete within 500 ms"
+                health::TRANSITION_TIMEOUT
             },
         ))
     }
@@ -148,9 +156,9 @@ impl DriveDevice for EthercatDrive {
             o.controlword = cw::DISABLE_VOLTAGE;
             o.target_torque = 0;
         }
-        let _ = self
-            .bus
-            .exchange(&self.outputs[..self.axes], &mut self.inputs[..self.axes]);
+        // Sent at once, its answer not awaited: on a broken wire it would cost a PDU
+        // timeout, and the fault is answered without it.
+        self.bus.send(&self.outputs[..self.axes]);
     }
 
     fn shutdown(&mut self) {
@@ -174,6 +182,9 @@ impl DriveDevice for EthercatDrive {
     }
 
     fn read(&mut self, counts: &mut [u32], _at_ns: u64) -> Result<(), DeviceError> {
+        if let Some(e) = self.failed {
+            return Err(e);
+        }
         // Outside a write (the handshake): a frame of its own.
         if !self.unread {
             self.exchange()?;

@@ -113,7 +113,7 @@ impl Bus {
                 if working_counter != self.expected_wkc {
                     return Err(DeviceError::new(
                         DeviceErrorKind::Bus,
-                        "working counter differs: a SubDevice did not process the frame",
+                        "a SubDevice missed the frame (working counter)",
                     )
                     .with_code(u32::from(self.expected_wkc) << 16 | u32::from(working_counter)));
                 }
@@ -131,7 +131,7 @@ impl Bus {
                 if self.lost_in_a_row > self.max_lost {
                     Err(DeviceError::new(
                         DeviceErrorKind::Bus,
-                        "frames lost in a row beyond the bound (a wire break?)",
+                        "frames lost beyond max_lost_frames (wire break?)",
                     )
                     .with_code(self.lost_in_a_row))
                 } else {
@@ -142,20 +142,25 @@ impl Bus {
     }
 }
 
+/// The enable did not reach OPERATION ENABLED in time (`device::ENABLE_LIMIT`).
+pub const ENABLE_TIMEOUT: &str = "CiA 402: not enabled within 4 ms";
+/// Another transition did not complete in time (`device::TRANSITION_LIMIT`).
+pub const TRANSITION_TIMEOUT: &str = "CiA 402: a transition took over 500 ms";
+
 /// An axis' inputs while its torque is wanted: a fault (statusword bit 3, or the fault
 /// reaction) with its 0x603F code, or a drive that left operation enabled by itself.
 pub fn check_axis(axis: usize, inputs: &Inputs, enabled: bool) -> Result<(), DeviceError> {
     match State::of(inputs.statusword) {
         State::Fault | State::FaultReactionActive => Err(DeviceError::new(
             DeviceErrorKind::Amplifier,
-            "CiA 402 fault (the code is the drive's 0x603F)",
+            "CiA 402 fault (code: the drive's 0x603F)",
         )
         .on_axis(axis)
         .with_code(u32::from(inputs.error_code))),
         State::OperationEnabled => Ok(()),
         _ if enabled => Err(DeviceError::new(
             DeviceErrorKind::Amplifier,
-            "the drive left operation enabled (the code is its statusword)",
+            "left OPERATION ENABLED (code: the statusword)",
         )
         .on_axis(axis)
         .with_code(u32::from(inputs.statusword))),
@@ -166,6 +171,52 @@ pub fn check_axis(axis: usize, inputs: &Inputs, enabled: bool) -> Result<(), Dev
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_error_sentence_reaches_the_controller_whole() {
+        let errors = [
+            Bus::new(3, 0).check(Exchange::Answered {
+                working_counter: 2,
+                all_op: true,
+            }),
+            Bus::new(3, 0).check(Exchange::Answered {
+                working_counter: 3,
+                all_op: false,
+            }),
+            Bus::new(3, 0).check(Exchange::Lost),
+            check_axis(
+                0,
+                &Inputs {
+                    statusword: 0x0008,
+                    ..Inputs::default()
+                },
+                true,
+            )
+            .map(|()| Fresh::Yes),
+            check_axis(
+                0,
+                &Inputs {
+                    statusword: 0x0033,
+                    ..Inputs::default()
+                },
+                true,
+            )
+            .map(|()| Fresh::Yes),
+        ];
+        for e in errors {
+            let e = e.expect_err("each is an error");
+            assert!(
+                e.detail.len() <= hal::message::DETAIL_BYTES,
+                "{:?} is cut on the wire ({} bytes, {} fit)",
+                e.detail,
+                e.detail.len(),
+                hal::message::DETAIL_BYTES
+            );
+        }
+        for detail in [ENABLE_TIMEOUT, TRANSITION_TIMEOUT] {
+            assert!(detail.len() <= hal::message::DETAIL_BYTES, "{detail:?}");
+        }
+    }
 
     fn drive(position: u16, vendor_id: u32, product_code: u32) -> Found {
         Found {

@@ -12,6 +12,11 @@
 //! ([`Wire::unmatched`]) and dropped. The cycle's exchange then costs no wake-up of
 //! another thread, and nothing on it allocates a buffer: frames are received into
 //! [`Wire`]'s own.
+//!
+//! The socket never sees our own transmissions, so every frame it reads is a reply: the
+//! wire marks each as a first ESC would (the locally administered bit of the source
+//! address, by which ethercrab tells replies from its own frames). An emulated bus that
+//! returns frames unmarked then needs no relay.
 
 use std::future::Future;
 use std::io;
@@ -219,6 +224,14 @@ impl Wire {
             };
             if n <= 0 {
                 return;
+            }
+            // Every frame read here is a reply: the socket does not see our own
+            // transmissions (PACKET_IGNORE_OUTGOING). A real first ESC marks the source
+            // address as locally administered, and ethercrab drops replies without the
+            // mark as its own frames; an emulated ESC may not mark them, so the wire
+            // does (on a real bus the bit is already set).
+            if n > 6 {
+                self.buf[6] |= 0x02;
             }
             if self.rx.receive_frame(&self.buf[..n as usize]).is_err() {
                 self.unmatched += 1;
