@@ -60,14 +60,14 @@ impl PresetArgs {
 }
 
 /// The process' log, as every binary of the project sets it up: to stderr, filtered by
-/// `RUST_LOG` (default `info`); `TDC_LOG_FORMAT=json` writes one JSON object a line,
+/// `RUST_LOG` (default `default_filter`, for example `info`); `TDC_LOG_FORMAT=json` writes one JSON object a line,
 /// `text` (the default) colours only on a terminal and never with `NO_COLOR` set.
 /// `Err` names a bad `TDC_LOG_FORMAT` and what is allowed.
-pub fn init_logging() -> Result<(), String> {
+pub fn init_logging(default_filter: &str) -> Result<(), String> {
     let builder = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
         )
         .with_writer(std::io::stderr);
     match std::env::var("TDC_LOG_FORMAT").as_deref() {

@@ -913,7 +913,7 @@ fn raise_estop(preset: &Preset) -> Result<EndingKind, AppError> {
 }
 
 fn main() -> ExitCode {
-    if let Err(e) = config::cli::init_logging() {
+    if let Err(e) = config::cli::init_logging("info") {
         eprintln!("error: {e}");
         return ExitCode::from(2);
     }

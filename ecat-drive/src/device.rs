@@ -75,12 +75,15 @@ impl EthercatDrive {
         let e = self
             .bus
             .exchange(&self.outputs[..self.axes], &mut self.inputs[..self.axes]);
-        let fresh = self
+        // Fresh inputs, or the last ones held over a lost frame (ridden through): either
+        // way `read` hands them on without another frame, which on a lossy wire would
+        // cost another PDU timeout.
+        let _: Fresh = self
             .health
             .check(e)
             .inspect_err(|e| self.failed = Some(*e))?;
         self.failed = None;
-        self.unread = fresh == Fresh::Yes || self.unread;
+        self.unread = true;
         Ok(())
     }
 
@@ -163,6 +166,13 @@ impl DriveDevice for EthercatDrive {
 
     fn shutdown(&mut self) {
         let _ = self.transition(Want::Off, PACE, TRANSITION_LIMIT);
+        // After the loop: the serving thread may log now.
+        tracing::info!(
+            lost_frames = self.health.lost_total,
+            unmatched_replies = self.bus.wire().unmatched(),
+            failed_sends = self.bus.wire().send_errors(),
+            "bus: every axis off"
+        );
     }
 
     fn write(&mut self, output: &[f64], _at_ns: u64) -> Result<Written, DeviceError> {

@@ -125,7 +125,10 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
 }
 
 fn main() -> ExitCode {
-    if let Err(e) = config::cli::init_logging() {
+    // ethercrab's own log is off by default: it logs from the cycle (a late reply, for
+    // one), which would format and write on the real-time thread. The wire counts
+    // what it would say (see the end-of-run line); RUST_LOG=info,ethercrab=debug shows it.
+    if let Err(e) = config::cli::init_logging("info,ethercrab=off") {
         eprintln!("ecat-drive: error: {e}");
         return ExitCode::from(2);
     }

@@ -158,7 +158,7 @@ fn serve<D: DriveDevice>(
 ) -> Result<(), AppError> {
     let process = ProcessSettings {
         ipc: ipc.clone(),
-        serve: settings.clone(),
+        serve: *settings,
         rt: realtime.then(|| preset.runtime.rt_settings()),
         label: preset.name().to_owned(),
         watchdog_s: watchdog,
@@ -185,7 +185,7 @@ fn serve<D: DriveDevice>(
 }
 
 fn main() -> ExitCode {
-    if let Err(e) = config::cli::init_logging() {
+    if let Err(e) = config::cli::init_logging("info") {
         eprintln!("plant-sim: error: {e}");
         return ExitCode::from(2);
     }
