@@ -1,0 +1,178 @@
+#!/usr/bin/env bash
+# The live check of ecat-drive against an emulated CiA 402 drive (docs/ethercat.md), by
+# hand, as root: KickCAT's network_simulator with its ecat402-drive SubDevice on a veth
+# pair in the network namespace "ecat". KickCAT is a test partner, not part of the
+# project: build it yourself and point this script at it.
+#
+#   KICKCAT_SIM=/path/to/network_simulator KICKCAT_ESI=/path/to/ecat402-drive.xml \
+#       scripts/ecat-live-check.sh [OUT_DIR] [RUNS]
+#
+# It runs, each against a fresh emulated bus (the motor at 0):
+#   1. ecat-drive with a wrong product code: refused at start, naming the axis;
+#   2. a controller whose encoder differs: refused at the handshake, naming the field;
+#   3. RUNS times 10 s of TDCGE in real time on the emulated motor, and RUNS times the
+#      same over plant-sim (the ecat-motor preset's model of the same axis);
+#   4. through scripts/ecat_wire.py: a drive fault (the statusword reads FAULT, 0x603F
+#      0x2310) and a wire break (every frame dropped), 1.5 s into a run; the wire prints
+#      the reaction it sees on the MainDevice's frames.
+# Everything lands in OUT_DIR (default target/ecat-live): logs, recordings, summaries
+# and report.md. Needs ip (iproute2) and python3; the binaries are built first.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+: "${KICKCAT_SIM:?set KICKCAT_SIM to KickCAT's network_simulator}"
+: "${KICKCAT_ESI:?set KICKCAT_ESI to KickCAT's simulation/slave_configs/ecat402-drive.xml}"
+out=${1:-target/ecat-live}
+runs=${2:-5}
+mkdir -p "$out"
+out=$(cd "$out" && pwd)
+cargo build --release --workspace --bins
+bin=$PWD/target/release
+ns=ecat
+prefix=ecatlive
+
+# The emulated motor as the ecat-motor preset describes it: J = 0.01 kg·m², b = 0.02
+# N·m·s/rad, rated torque 0.5 N·m, 2^20 increments per revolution. KickCAT integrates
+# accel = (raw torque - friction·v) / inertia in increments per frame, so with
+# K = 2^20/(2π) increments per rad: inertia = 1000·J/(T_rated·K), friction = inertia·b/J.
+python3 - "$KICKCAT_ESI" > "$out/motor.json" <<'EOF'
+import json, math, sys
+J, b, rated = 0.01, 0.02, 0.5
+K = 2**20 / (2 * math.pi)
+inertia = 1000 * J / (rated * K)
+print(json.dumps({"esi": sys.argv[1], "ds402_motor": True, "motor_cycle_ms": 1.0,
+                  "motor_inertia": inertia, "motor_friction": inertia * b / J,
+                  "motor_torque_scale": 1.0}, indent=2))
+EOF
+
+pids=()
+down() {
+    for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+    pids=()
+    sleep 0.3
+    ip netns del $ns 2>/dev/null || true
+}
+trap down EXIT
+
+# up direct|wire: the emulated bus, ecm0 straight to the simulator, or through the wire.
+up() {
+    down
+    ip netns add $ns
+    if [ "$1" = direct ]; then
+        ip -n $ns link add ecm0 type veth peer name ecs0
+        links="lo ecm0 ecs0"
+    else
+        ip -n $ns link add ecm0 type veth peer name ecm1
+        ip -n $ns link add ecs1 type veth peer name ecs0
+        links="lo ecm0 ecm1 ecs0 ecs1"
+    fi
+    for l in $links; do ip -n $ns link set "$l" up; done
+    ip netns exec $ns "$KICKCAT_SIM" -i ecs0 -s "$out/motor.json" > "$out/sim.log" 2>&1 &
+    pids+=($!)
+    if [ "$1" = wire ]; then
+        ip netns exec $ns python3 scripts/ecat_wire.py ecm1 ecs1 > "$out/wire-$2.log" 2>&1 &
+        wire=$!
+        pids+=($wire)
+    fi
+    sleep 1
+}
+
+# drive NAME [ARGS]: ecat-drive serving on the prefix, until it says so.
+drive() {
+    local name=$1
+    shift
+    ip netns exec $ns "$bin/ecat-drive" --preset ecat-motor \
+        --set runtime.service_prefix=$prefix "$@" > "$out/$name.drive.log" 2>&1 &
+    pids+=($!)
+    for _ in $(seq 100); do
+        grep -q "serving" "$out/$name.drive.log" && return 0
+        sleep 0.1
+    done
+    echo "ecat-drive did not come up:" >&2
+    cat "$out/$name.drive.log" >&2
+    return 1
+}
+
+# control NAME [ARGS]: one 10 s run of the controller, recorded.
+control() {
+    local name=$1
+    shift
+    "$bin/controller" --preset ecat-motor --set runtime.service_prefix=$prefix \
+        --set runtime.allow_degraded=true --record "$out/$name.csv" \
+        --summary-json "$out/$name.json" "$@" > "$out/$name.log" 2>&1 || true
+}
+
+echo "1. a wrong identity"
+up direct
+if ip netns exec $ns "$bin/ecat-drive" --preset ecat-motor \
+    --set ethercat.axis.0.product_code=0x1 > "$out/identity.log" 2>&1; then
+    echo "ecat-drive started with a wrong product code" >&2
+    exit 1
+fi
+tail -1 "$out/identity.log"
+
+echo "2. a controller whose encoder differs"
+drive encoder
+control encoder --set drive.axis.0.encoder_lines=2048 \
+    --set ethercat.axis.0.increments_per_revolution=8192
+grep -h "^error" "$out/encoder.log"
+
+echo "3. TDCGE, 10 s in real time: $runs runs on the emulated drive, $runs over plant-sim"
+for i in $(seq "$runs"); do
+    up direct
+    drive "ecat-$i"
+    control "ecat-$i"
+    grep -h motor1 "$out/ecat-$i.log" | tail -1
+done
+down
+for i in $(seq "$runs"); do
+    "$bin/controller" --preset ecat-motor --spawn-plant --set runtime.service_prefix=$prefix-sim \
+        --set runtime.allow_degraded=true --record "$out/sim-$i.csv" \
+        --summary-json "$out/sim-$i.json" > "$out/sim-$i.log" 2>&1 || true
+    grep -h motor1 "$out/sim-$i.log" | tail -1
+done
+
+echo "4. a drive fault and a wire break, 1.5 s into a run"
+for drill in fault cut; do
+    up wire $drill
+    drive "$drill"
+    sig=$([ $drill = fault ] && echo USR2 || echo USR1)
+    (sleep 1.5 && kill -$sig "$wire") &
+    killer=$!
+    control "$drill"
+    wait $killer
+    kill -$sig "$wire"
+    sleep 0.3
+    grep -h "^error" "$out/$drill.log" || true
+    grep -h "reaction" "$out/wire-$drill.log" || true
+done
+down
+
+python3 - "$out" "$runs" > "$out/report.md" <<'EOF'
+import csv, json, math, sys
+out, runs = sys.argv[1], int(sys.argv[2])
+def load(name):
+    rows = [r for r in csv.reader(l for l in open(f"{out}/{name}.csv") if not l.startswith("#"))]
+    h, d = rows[0], rows[1:]
+    e = [abs(float(r[h.index("motor1_err_rad")])) for r in d]
+    u = [float(r[h.index("motor1_cmd_Nm")]) for r in d]
+    t = [float(r[h.index("t_s")]) for r in d]
+    s = json.load(open(f"{out}/{name}.json"))
+    x = s["timing"]["exchange"]
+    tv = sum(abs(u[i + 1] - u[i]) for i in range(len(u) - 1)) / max(t[-1] - t[0], 1e-9)
+    deg = 180 / math.pi
+    return (f"| {name} | {s['ending']} | {len(d)} | {max(e) * deg:.4f} | "
+            f"{sum(e) / len(e) * deg:.5f} | {tv:.1f} | {s['timing']['overruns']} | "
+            f"{x['p50_us']:.0f} | {x['p99_us']:.0f} | {x['max_us']:.0f} |")
+print("| run | ending | cycles | max abs(e), deg | mean abs(e), deg | command TV, N·m/s "
+      "| overruns | exchange p50, µs | p99 | max |")
+print("|---|---|---|---|---|---|---|---|---|---|")
+for kind in ("ecat", "sim"):
+    for i in range(1, runs + 1):
+        print(load(f"{kind}-{i}"))
+for drill in ("fault", "cut"):
+    print(f"\n{drill}: " + "".join(l for l in open(f"{out}/{drill}.log") if l.startswith("error")).strip())
+    print("".join(l for l in open(f"{out}/wire-{drill}.log") if "reaction" in l).strip())
+print("\nidentity: " + open(f"{out}/identity.log").read().strip().splitlines()[-1])
+print("\nencoder: " + "".join(l for l in open(f"{out}/encoder.log") if l.startswith("error")).strip())
+EOF
+echo "report: $out/report.md"
