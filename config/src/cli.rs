@@ -86,3 +86,38 @@ pub fn init_logging(default_filter: &str) -> Result<(), String> {
     }
     Ok(())
 }
+
+/// How a drive process serves (plant-sim, ecat-drive). Flatten into its clap parser.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DriveProcessArgs {
+    /// Watchdog: with no fresh command for this long while enabled, hold the safe
+    /// output and report the watchdog fault. 0 disables it. Default: the preset's
+    /// runtime.watchdog_ms (50 ms) in real time, none in lockstep (where time passes
+    /// only with commands).
+    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
+    pub watchdog_ms: Option<f64>,
+    /// Busy-poll this long for the next command before blocking, µs (lockstep).
+    #[arg(long, value_name = "US", default_value_t = 100)]
+    pub spin_us: u64,
+    /// Real time: wake this long before the next command is due and poll, µs (the
+    /// CPU this costs per cycle is logged at the end as poll_us_per_command).
+    #[arg(long, value_name = "US", default_value_t = 200)]
+    pub wake_early_us: u64,
+}
+
+impl DriveProcessArgs {
+    /// The watchdog, s (`None`: off), from --watchdog-ms or the preset; `Err` names a
+    /// bad --watchdog-ms and what is allowed.
+    pub fn watchdog_s(&self, preset: &Preset) -> Result<Option<f64>, String> {
+        let realtime = preset.runtime.mode == crate::runtime::Mode::Realtime;
+        match self.watchdog_ms {
+            Some(ms) if !(ms.is_finite() && (0.0..=60_000.0).contains(&ms)) => Err(format!(
+                "--watchdog-ms {ms}: must be a finite number of ms, 0 to 60000"
+            )),
+            Some(0.0) => Ok(None),
+            Some(ms) => Ok(Some(ms / 1000.0)),
+            None if realtime => Ok(preset.runtime.watchdog_s),
+            None => Ok(None),
+        }
+    }
+}

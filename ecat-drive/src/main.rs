@@ -24,8 +24,8 @@ use config::ConfigError;
 use config::runtime::Mode;
 use ecat_drive::bus::Bus;
 use ecat_drive::device::EthercatDrive;
+use hal::ipc::Answer;
 use hal::ipc::process::{ProcessError, ProcessSettings, serve_process};
-use hal::ipc::{Answer, IpcConfig, Pacing, ServeSettings};
 use hal::{DriveServer, Identity};
 
 /// Serves a preset's EtherCAT CiA 402 axes on the HAL channels (iceoryx2 shared memory).
@@ -34,17 +34,8 @@ use hal::{DriveServer, Identity};
 struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
-    /// Watchdog: with no fresh command for this long while enabled, hold the safe
-    /// output and report the watchdog fault. 0 disables it. Default: the preset's
-    /// runtime.watchdog_ms in real time, none in lockstep.
-    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
-    watchdog_ms: Option<f64>,
-    /// Busy-poll this long for the next command before blocking, µs (lockstep).
-    #[arg(long, value_name = "US", default_value_t = 100)]
-    spin_us: u64,
-    /// Real time: wake this long before the next command is due and poll, µs.
-    #[arg(long, value_name = "US", default_value_t = 200)]
-    wake_early_us: u64,
+    #[command(flatten)]
+    serving: config::cli::DriveProcessArgs,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -53,11 +44,12 @@ enum AppError {
     Config(#[from] ConfigError),
     #[error(
         "preset {0}: it has no [ethercat] section, so there is no bus to serve \
-         (docs/ethercat.md has the section; plant-sim serves simulated plants)"
+         (--preset ecat-motor has one; docs/ethercat.md describes it; plant-sim serves \
+         simulated plants)"
     )]
     NoBus(String),
-    #[error("--watchdog-ms {0}: must be a finite number of ms, 0 to 60000")]
-    Watchdog(f64),
+    #[error("{0}")]
+    Arg(String),
     #[error("the EtherCAT bus: {0}")]
     Bus(String),
     #[error(transparent)]
@@ -74,15 +66,7 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
         return Err(AppError::NoBus(preset.name().to_owned()));
     };
     let realtime = preset.runtime.mode == Mode::Realtime;
-    let watchdog = match cli.watchdog_ms {
-        Some(ms) if !(ms.is_finite() && (0.0..=60_000.0).contains(&ms)) => {
-            return Err(AppError::Watchdog(ms));
-        }
-        Some(0.0) => None,
-        Some(ms) => Some(ms / 1000.0),
-        None if realtime => preset.runtime.watchdog_s,
-        None => None,
-    };
+    let watchdog = cli.serving.watchdog_s(&preset).map_err(AppError::Arg)?;
     let axes = preset.drive.axes;
     let names: Vec<&str> = preset.drive.axis[..axes].iter().map(|a| a.name()).collect();
     let bus = Bus::start(&params, axes, &names).map_err(AppError::Bus)?;
@@ -104,22 +88,14 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
         Identity::new(&format!("ecat-drive {first}"), env!("CARGO_PKG_VERSION")),
         watchdog.map(|w| (w * 1e9).round() as u64),
     )?;
-    let mut serve = ServeSettings::new(if realtime {
-        Pacing::Realtime
-    } else {
-        Pacing::Lockstep
-    });
-    serve.wake_early = Duration::from_micros(cli.wake_early_us);
-    let process = ProcessSettings {
-        ipc: IpcConfig {
-            service_prefix: preset.runtime.service_prefix().to_owned(),
-            spin: Duration::from_micros(cli.spin_us),
-        },
-        serve,
-        rt: realtime.then(|| preset.runtime.rt_settings()),
-        label: preset.name().to_owned(),
-        watchdog_s: watchdog,
-    };
+    let process = ProcessSettings::new(
+        preset.runtime.service_prefix(),
+        realtime.then(|| preset.runtime.rt_settings()),
+        Duration::from_micros(cli.serving.spin_us),
+        Duration::from_micros(cli.serving.wake_early_us),
+        preset.name(),
+        watchdog,
+    );
     serve_process(server, &process, stop, &mut |_| Answer::Send)?;
     Ok(())
 }

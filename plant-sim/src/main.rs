@@ -25,8 +25,8 @@ use std::time::Duration;
 use clap::Parser;
 use config::ConfigError;
 use config::runtime::Mode;
+use hal::ipc::Answer;
 use hal::ipc::process::{ProcessError, ProcessSettings, serve_process};
-use hal::ipc::{Answer, IpcConfig, Pacing, ServeSettings};
 use hal::{DriveDevice, DriveServer, MockDrive, MockSettings};
 use plant_sim::SimPlant;
 
@@ -36,19 +36,8 @@ use plant_sim::SimPlant;
 struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
-    /// Watchdog: with no fresh command for this long while enabled, hold the safe
-    /// output and report the watchdog fault. 0 disables it. Default: the preset's
-    /// runtime.watchdog_ms (50 ms) in real time, none in lockstep (where time passes
-    /// only with commands).
-    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
-    watchdog_ms: Option<f64>,
-    /// Busy-poll this long for the next command before blocking, µs (lockstep).
-    #[arg(long, value_name = "US", default_value_t = 100)]
-    spin_us: u64,
-    /// Real time: wake this long before the next command is due and poll, µs (the
-    /// CPU this costs per cycle is logged at the end as poll_us_per_command).
-    #[arg(long, value_name = "US", default_value_t = 200)]
-    wake_early_us: u64,
+    #[command(flatten)]
+    serving: config::cli::DriveProcessArgs,
     /// What serves: the preset's simulated plant, or a mock drive (no physics).
     #[arg(long, value_parser = ["sim", "mock"], default_value = "sim")]
     device: String,
@@ -76,8 +65,6 @@ enum AppError {
     Config(#[from] ConfigError),
     #[error("preset {0}: its plant model cannot be simulated")]
     Unsupported(String),
-    #[error("--watchdog-ms {0}: must be a finite number of ms, 0 to 60000")]
-    Watchdog(f64),
     #[error("{0}")]
     Arg(String),
     #[error(transparent)]
@@ -92,25 +79,15 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
     let preset = cli.preset.load(&[])?;
 
     let realtime = preset.runtime.mode == Mode::Realtime;
-    let watchdog = match cli.watchdog_ms {
-        Some(ms) if !(ms.is_finite() && (0.0..=60_000.0).contains(&ms)) => {
-            return Err(AppError::Watchdog(ms));
-        }
-        Some(0.0) => None,
-        Some(ms) => Some(ms / 1000.0),
-        None if realtime => preset.runtime.watchdog_s,
-        None => None,
-    };
-    let ipc = IpcConfig {
-        service_prefix: preset.runtime.service_prefix().to_owned(),
-        spin: Duration::from_micros(cli.spin_us),
-    };
-    let mut settings = ServeSettings::new(if realtime {
-        Pacing::Realtime
-    } else {
-        Pacing::Lockstep
-    });
-    settings.wake_early = Duration::from_micros(cli.wake_early_us);
+    let watchdog = cli.serving.watchdog_s(&preset).map_err(AppError::Arg)?;
+    let process = ProcessSettings::new(
+        preset.runtime.service_prefix(),
+        realtime.then(|| preset.runtime.rt_settings()),
+        Duration::from_micros(cli.serving.spin_us),
+        Duration::from_micros(cli.serving.wake_early_us),
+        preset.name(),
+        watchdog,
+    );
     match cli.device.as_str() {
         "mock" => {
             if !(cli.mock_gain.is_finite() && cli.mock_gain != 0.0 && cli.mock_gain.abs() < 1e6) {
@@ -135,41 +112,31 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
                 hal::Identity::new("plant-sim mock", env!("CARGO_PKG_VERSION")),
                 watchdog.map(|w| (w * 1e9).round() as u64),
             )?;
-            serve(&preset, &ipc, server, &settings, stop, realtime, watchdog)
+            serve(&preset, server, &process, stop)
         }
         _ => {
             let server = SimPlant::server(&preset, watchdog).map_err(|e| match e {
                 plant_sim::SimError::Unsupported => AppError::Unsupported(preset.name().into()),
                 plant_sim::SimError::Config(c) => AppError::Drive(c),
             })?;
-            serve(&preset, &ipc, server, &settings, stop, realtime, watchdog)
+            serve(&preset, server, &process, stop)
         }
     }
 }
 
 fn serve<D: DriveDevice>(
     preset: &config::Preset,
-    ipc: &IpcConfig,
     server: DriveServer<D>,
-    settings: &ServeSettings,
+    process: &ProcessSettings,
     stop: &AtomicBool,
-    realtime: bool,
-    watchdog: Option<f64>,
 ) -> Result<(), AppError> {
-    let process = ProcessSettings {
-        ipc: ipc.clone(),
-        serve: *settings,
-        rt: realtime.then(|| preset.runtime.rt_settings()),
-        label: preset.name().to_owned(),
-        watchdog_s: watchdog,
-    };
     // The preset's transport faults (drills): answers withheld, delayed, or the
     // process killed, on the drive's clock.
     let drills = plant_sim::TransportFaults::from_preset(preset);
     if drills.any() {
         tracing::warn!("fault drill: the preset schedules transport faults (plant.fault)");
     }
-    serve_process(server, &process, stop, &mut |command| {
+    serve_process(server, process, stop, &mut |command| {
         match drills.answer(command.stamp_ns) {
             plant_sim::Drill::Send => Answer::Send,
             plant_sim::Drill::Withhold => Answer::Withhold,

@@ -32,6 +32,36 @@ pub struct ProcessSettings {
     pub watchdog_s: Option<f64>,
 }
 
+impl ProcessSettings {
+    /// Serving on `prefix`, in real time (with the serving thread's `rt` settings) or
+    /// in lockstep: `spin` is the lockstep busy-poll, `wake_early` the real-time one.
+    pub fn new(
+        prefix: &str,
+        rt: Option<RtSettings>,
+        spin: Duration,
+        wake_early: Duration,
+        label: &str,
+        watchdog_s: Option<f64>,
+    ) -> Self {
+        let mut serve = ServeSettings::new(if rt.is_some() {
+            super::Pacing::Realtime
+        } else {
+            super::Pacing::Lockstep
+        });
+        serve.wake_early = wake_early;
+        Self {
+            ipc: IpcConfig {
+                service_prefix: prefix.to_owned(),
+                spin,
+            },
+            serve,
+            rt,
+            label: label.to_owned(),
+            watchdog_s,
+        }
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum ProcessError {
     #[error(transparent)]
