@@ -3,8 +3,8 @@
 //! torque process data over SDO in PRE-OP, then goes to SAFE-OP and OP; afterwards one
 //! [`Bus::exchange`] is one frame: every axis' outputs out, its inputs back.
 //!
-//! Not yet run against a bus (its live check against an emulated CiA 402 drive is to
-//! come; see docs/ethercat.md).
+//! Every frame goes through the [`Wire`] on the calling thread. Run against an emulated
+//! CiA 402 drive (docs/ethercat.md#the-live-check), not yet against a real one.
 
 use std::time::{Duration, Instant};
 

@@ -10,10 +10,11 @@
 //!   (a drive fault with its 0x603F code, a working counter that differs, lost frames
 //!   beyond a bound, a SubDevice out of OP).
 //!
-//! With the feature `bus`, the MainDevice on `ethercrab` that uses them: [`bus::Bus`]
+//! With the feature `bus` (default), the MainDevice on `ethercrab` that uses them:
+//! [`wire::Wire`] (the frames on a raw socket, on the serving thread), [`bus::Bus`]
 //! (start-up to OP, one frame per exchange) and [`device::EthercatDrive`], a
-//! `DriveDevice`; compiled, not yet run against a bus. The process that serves it over
-//! iceoryx2 as plant-sim serves its plant is to come.
+//! `DriveDevice`, which the `ecat-drive` binary serves over iceoryx2 as plant-sim serves
+//! its plant. Run against an emulated CiA 402 drive: docs/ethercat.md#the-live-check.
 
 #[cfg(feature = "bus")]
 pub mod bus;
