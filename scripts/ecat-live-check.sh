@@ -14,7 +14,10 @@
 #      same over plant-sim (the ecat-motor preset's model of the same axis);
 #   4. through scripts/ecat_wire.py: a drive fault (the statusword reads FAULT, 0x603F
 #      0x2310) and a wire break (every frame dropped), 1.5 s into a run; the wire prints
-#      the reaction it sees on the MainDevice's frames.
+#      the reaction it sees on the MainDevice's frames;
+#   5. with the SubDevice's SM watchdog at 100 ms (the preset's, read back at start):
+#      three 4 s sessions 1 s apart, the first 1 s after start-up, on one bus
+#      (ecat-drive idles it between them).
 # Everything lands in OUT_DIR (default target/ecat-live): logs, recordings, summaries
 # and report.md. Needs ip (iproute2) and python3; the binaries are built first.
 set -euo pipefail
@@ -147,6 +150,17 @@ for drill in fault cut; do
 done
 down
 
+echo "5. three sessions 1 s apart with the SM watchdog at 100 ms"
+up direct
+drive gap
+grep -h "SM watchdog" "$out/gap.drive.log"
+for g in 1 2 3; do
+    sleep 1
+    control "gap-$g" --duration-s 4
+    grep -h "motor1\|^error" "$out/gap-$g.log"
+done
+down
+
 python3 - "$out" "$runs" > "$out/report.md" <<'EOF'
 import csv, json, math, sys
 out, runs = sys.argv[1], int(sys.argv[2])
@@ -173,6 +187,9 @@ for drill in ("fault", "cut"):
     print(f"\n{drill}: " + "".join(l for l in open(f"{out}/{drill}.log") if l.startswith("error")).strip())
     print("".join(l for l in open(f"{out}/wire-{drill}.log") if "reaction" in l).strip())
 print("\nidentity: " + open(f"{out}/identity.log").read().strip().splitlines()[-1])
+for g in ("gap-1", "gap-2", "gap-3"):
+    text = open(f"{out}/{g}.log").read().splitlines()
+    print(f"\n{g}: " + " / ".join(l for l in text if l.startswith(("motor1", "error"))))
 print("\nencoder: " + "".join(l for l in open(f"{out}/encoder.log") if l.startswith("error")).strip())
 EOF
 echo "report: $out/report.md"

@@ -447,7 +447,17 @@ fn an_ethercat_section_loads_and_a_bad_one_is_refused_naming_the_key() {
         (0x29c, 0x03b1_1002, None)
     );
     assert!(tdc_tests::preset("pendulum", &[]).ethercat.is_none());
-    let cases: [(String, &[&str]); 8] = [
+    assert_eq!(e.sm_watchdog_100us, None, "the SubDevice's own by default");
+    let p = tdc_tests::preset("pendulum", &[&bus(good, "sm_watchdog_ms=100, ")]);
+    assert_eq!(
+        p.ethercat.expect("the section").sm_watchdog_100us,
+        Some(1000)
+    );
+    let cases: [(String, &[&str]); 9] = [
+        (
+            bus(good, "sm_watchdog_ms=0.5, "),
+            &["ethercat.sm_watchdog_ms", "0.5"],
+        ),
         (
             bus(good, "distributed_clocks=true, "),
             &["ethercat.distributed_clocks", "true", "must be false"],

@@ -450,6 +450,9 @@ pub struct EthercatParams {
     pub pdu_timeout_ns: u64,
     pub max_lost_frames: u32,
     pub distributed_clocks: bool,
+    /// The SM watchdog to set, in 100 µs units (register 0x0420 with the divider 0x0400
+    /// at 100 µs); `None`: leave the SubDevices' own.
+    pub sm_watchdog_100us: Option<u16>,
     pub axis: [EthercatAxis; MAX_AXES],
 }
 

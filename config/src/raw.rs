@@ -30,9 +30,14 @@ pub struct RawEthercat {
     /// Frames lost in a row that are ridden through, the last inputs held (default 2);
     /// one more is a bus fault.
     pub max_lost_frames: Option<u32>,
-    /// Distributed clocks (SYNC0 at the period) on the SubDevices that have them
-    /// (default true).
+    /// Distributed clocks (SYNC0 at the period) on the SubDevices that have them:
+    /// refused when true, until ecat-drive configures them (default false).
     pub distributed_clocks: Option<bool>,
+    /// The SubDevices' own process-data watchdog (SM watchdog, ESC registers 0x0400 and
+    /// 0x0420), ms: a SubDevice that receives no frame for this long leaves OP and
+    /// drops its outputs by itself, whatever became of ecat-drive. Absent: left as the
+    /// SubDevice has it.
+    pub sm_watchdog_ms: Option<f64>,
     /// One per `[[drive.axis]]`, in the same order.
     pub axis: Vec<RawEthercatAxis>,
 }

@@ -150,6 +150,30 @@ impl Bus {
                 sd.sdo_write(0x6060, 0, MODE_CST).await
             })
             .map_err(|e| axis("mapping the CST process data in PRE-OP", e))?;
+            // The SubDevice's own watchdog: no frame for this long, and it leaves OP
+            // with its outputs off, whatever became of this process. The divider
+            // (0x0400) makes the unit 100 µs: (2498 + 2) × 40 ns.
+            if let Some(units) = params.sm_watchdog_100us {
+                let got: u16 = wire
+                    .block_on(async {
+                        sd.register_write(0x0400u16, 2498u16).await?;
+                        sd.register_write(0x0420u16, units).await?;
+                        sd.register_read(0x0420u16).await
+                    })
+                    .map_err(|e| axis("setting the SM watchdog (0x0400, 0x0420)", e))?;
+                if got != units {
+                    return Err(format!(
+                        "{iface}: axis {i} ({}): the SM watchdog reads back {got} × 100 µs, \
+                         {units} was written",
+                        names[i]
+                    ));
+                }
+                tracing::info!(
+                    axis = i,
+                    ms = f64::from(units) / 10.0,
+                    "SM watchdog set (read back)"
+                );
+            }
             rated_n_m[i] = match params.axis[i].rated_torque_n_m {
                 Some(t) => t,
                 None => {

@@ -25,6 +25,10 @@ pub const TRANSITION_LIMIT: Duration = Duration::from_millis(500);
 /// left is one CiA 402 transition, driven with frames back to back.
 pub const ENABLE_LIMIT: Duration = Duration::from_millis(4);
 
+/// Between sessions, a frame at least this often (the serve loop idles every 10 ms at
+/// most): well inside any SM watchdog.
+pub const IDLE_PERIOD: Duration = Duration::from_millis(2);
+
 /// Frames of a slow transition come this far apart.
 const PACE: Duration = Duration::from_millis(1);
 
@@ -43,6 +47,8 @@ pub struct EthercatDrive {
     /// The last exchange failed with this: `read` reports it without another frame
     /// (which, on a broken wire, would cost another PDU timeout).
     failed: Option<DeviceError>,
+    /// When the last frame went.
+    last_frame: Instant,
 }
 
 impl EthercatDrive {
@@ -62,6 +68,7 @@ impl EthercatDrive {
             limit: [0.0; MAX_AXES],
             unread: false,
             failed: None,
+            last_frame: Instant::now(),
         }
     }
 
@@ -75,6 +82,7 @@ impl EthercatDrive {
         let e = self
             .bus
             .exchange(&self.outputs[..self.axes], &mut self.inputs[..self.axes]);
+        self.last_frame = Instant::now();
         // Fresh inputs, or the last ones held over a lost frame (ridden through): either
         // way `read` hands them on without another frame, which on a lossy wire would
         // cost another PDU timeout.
@@ -162,6 +170,7 @@ impl DriveDevice for EthercatDrive {
         // Sent at once, its answer not awaited: on a broken wire it would cost a PDU
         // timeout, and the fault is answered without it.
         self.bus.send(&self.outputs[..self.axes]);
+        self.last_frame = Instant::now();
     }
 
     fn shutdown(&mut self) {
@@ -189,6 +198,27 @@ impl DriveDevice for EthercatDrive {
             health::check_axis(i, &self.inputs[i], self.want == Want::Enabled)?;
         }
         Ok(Written { limited })
+    }
+
+    /// Between sessions the bus keeps cycling, a frame every [`IDLE_PERIOD`] at most,
+    /// with zero torque and the controlword of the state last wanted (switched on after
+    /// a session, disable voltage after a fault): a drive whose SM watchdog is on would
+    /// otherwise leave OP while no controller runs, and the next handshake would fail.
+    fn idle(&mut self, _at_ns: u64) -> Result<(), DeviceError> {
+        if self.want == Want::Enabled || self.last_frame.elapsed() < IDLE_PERIOD {
+            return Ok(());
+        }
+        for i in 0..self.axes {
+            let (word, _) = self.masters[i].step(self.inputs[i].statusword, self.want);
+            self.outputs[i].controlword = word;
+            self.outputs[i].target_torque = 0;
+        }
+        self.exchange()?;
+        self.unread = false;
+        for i in 0..self.axes {
+            health::check_axis(i, &self.inputs[i], false)?;
+        }
+        Ok(())
     }
 
     fn read(&mut self, counts: &mut [u32], _at_ns: u64) -> Result<(), DeviceError> {

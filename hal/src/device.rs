@@ -117,6 +117,16 @@ pub trait DriveDevice {
 
     /// Latches the raw encoder counters at drive time `at_ns`.
     fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), DeviceError>;
+
+    /// No message has come for a while (at most the serve loop's `poll`, 10 ms) and the
+    /// device is not active: before the first session, between sessions, disabled or
+    /// faulted. Keep alive what must be (a fieldbus' cycle, which a drive's own
+    /// watchdog expects) with the safe output. Never called while active: the commands
+    /// clock an active device. `at_ns` is the transport's clock. A simulator has
+    /// nothing to do.
+    fn idle(&mut self, _at_ns: u64) -> Result<(), DeviceError> {
+        Ok(())
+    }
 }
 
 impl<D: DriveDevice + ?Sized> DriveDevice for Box<D> {

@@ -61,6 +61,9 @@ pub enum DriveEvent {
     SafeStop { reason: Faults, at_ns: u64 },
     /// A device operation failed.
     DeviceFailed { error: DeviceError },
+    /// The device failed while idle, outside a session (reported once until it
+    /// succeeds again; the next handshake's configure meets the failure if it lasts).
+    IdleFailed { error: DeviceError },
     /// The emergency stop was raised: safe output until the next session.
     EmergencyStop,
     /// The server shut the device down.
@@ -124,6 +127,8 @@ pub struct DriveServer<D> {
     event_head: usize,
     event_len: usize,
     stats: ServerStats,
+    /// The device's last idle failed (outside a session): its event is out.
+    idle_failing: bool,
 }
 
 impl<D: DriveDevice> DriveServer<D> {
@@ -169,6 +174,7 @@ impl<D: DriveDevice> DriveServer<D> {
             event_head: 0,
             event_len: 0,
             stats: ServerStats::default(),
+            idle_failing: false,
         })
     }
 
@@ -376,6 +382,26 @@ impl<D: DriveDevice> DriveServer<D> {
         }
     }
 
+    /// Nothing arrived by `now_ns`: an inactive device keeps itself alive
+    /// ([`DriveDevice::idle`]). In a session (agreed, not enabled) a failure faults it
+    /// as any device error; outside one it is an event, once until the device idles
+    /// cleanly again.
+    pub fn idle(&mut self, now_ns: u64) {
+        if self.state == State::Active {
+            return;
+        }
+        match self.device.idle(now_ns) {
+            Ok(()) => self.idle_failing = false,
+            Err(e) if self.state == State::Ready => self.device_failed(e, self.time_ns),
+            Err(e) => {
+                if !self.idle_failing {
+                    self.idle_failing = true;
+                    self.event(DriveEvent::IdleFailed { error: e });
+                }
+            }
+        }
+    }
+
     /// When, on the transport's clock, the watchdog expires (`None`: not armed).
     pub fn watchdog_deadline(&self) -> Option<u64> {
         match (self.state, self.watchdog_ns, self.last_arrival) {
@@ -516,6 +542,7 @@ pub(crate) mod tests {
         Shutdown,
         Write(f64, u64),
         Read(u64),
+        Idle(u64),
     }
 
     /// Position integrates the output; counts are the position in thousandths. Logs
@@ -528,6 +555,7 @@ pub(crate) mod tests {
         t: u64,
         pub(crate) fail_read_at: Option<u64>,
         pub(crate) fail_deactivate: bool,
+        pub(crate) fail_idle: bool,
     }
 
     impl Log {
@@ -583,6 +611,13 @@ pub(crate) mod tests {
                 return Err(DeviceError::new(DeviceErrorKind::Encoder, "read failed").on_axis(0));
             }
             counts[0] = (self.x * 1000.0).round() as i64 as u32;
+            Ok(())
+        }
+        fn idle(&mut self, at_ns: u64) -> Result<(), DeviceError> {
+            self.calls.push(Call::Idle(at_ns));
+            if self.fail_idle {
+                return Err(DeviceError::new(DeviceErrorKind::Bus, "bus gone"));
+            }
             Ok(())
         }
     }
@@ -839,5 +874,48 @@ pub(crate) mod tests {
         s.on_command(&enabled(2, MS, 0.0), 11 * MS + 10_000);
         s.on_command(&enabled(3, 2 * MS, 0.0), 12 * MS + 50_000);
         assert_eq!(s.next_command_due(), Some(13 * MS + 10_000));
+    }
+
+    #[test]
+    fn an_inactive_device_idles_an_active_one_never_and_a_failure_is_told_once() {
+        let idles = |s: &DriveServer<Log>| {
+            s.device()
+                .calls
+                .iter()
+                .filter(|c| matches!(c, Call::Idle(_)))
+                .count()
+        };
+        // Before any session.
+        let mut s = DriveServer::new(Log::default(), rotary(1), Identity::new("log", "0"), None)
+            .expect("valid");
+        s.idle(MS);
+        assert_eq!(idles(&s), 1);
+        // A failure outside a session: one event, however often it repeats.
+        s.device_mut().fail_idle = true;
+        for t in 2..6 {
+            s.idle(t * MS);
+        }
+        let mut failures = 0;
+        while let Some(e) = s.pop_event() {
+            failures += usize::from(matches!(e, DriveEvent::IdleFailed { .. }));
+        }
+        assert_eq!(failures, 1);
+        assert_eq!(s.state(), State::Idle, "nothing to fault");
+        s.device_mut().fail_idle = false;
+        // Active: the commands clock the device; idle does nothing.
+        let reply = s.on_session(&request(rotary(1)), 6 * MS);
+        assert_eq!(reply.verdict, VERDICT_ACCEPTED);
+        s.on_command(&enabled(1, 0, 1.0), 7 * MS);
+        assert_eq!(s.state(), State::Active);
+        let before = idles(&s);
+        s.idle(8 * MS);
+        assert_eq!(idles(&s), before, "never while active");
+        // Agreed but disabled: idles, and a failure faults the session as any device error.
+        s.on_command(&DriveCommand::zeroed(2, MS, CommandMode::Torque, 1), 9 * MS);
+        assert_eq!(s.state(), State::Ready);
+        s.device_mut().fail_idle = true;
+        s.idle(10 * MS);
+        assert_eq!(idles(&s), before + 1);
+        assert_eq!(s.state(), State::Faulted);
     }
 }

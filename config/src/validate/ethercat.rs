@@ -134,8 +134,16 @@ pub(super) fn ethercat(
              yet; the SubDevices run synchronised to the frames (SM-synchronous)",
         ));
     }
+    let sm_watchdog_100us = match raw.sm_watchdog_ms {
+        None => None,
+        Some(ms) => {
+            let ms = c.range("ethercat.sm_watchdog_ms", ms, 2.0, true, 6000.0)?;
+            Some((ms * 10.0).round() as u16)
+        }
+    };
     Ok(EthercatParams {
         interface: fixed_name(&raw.interface),
+        sm_watchdog_100us,
         pdu_timeout_ns: (pdu_ms * 1e6).round() as u64,
         max_lost_frames: max_lost,
         distributed_clocks: false,

@@ -206,6 +206,7 @@ impl DeviceEnd {
             let sent = match received {
                 None => {
                     server.poll(now_ns);
+                    server.idle(now_ns);
                     Ok(true)
                 }
                 Some(Incoming::Session(request)) => {

@@ -187,6 +187,9 @@ pub fn log_event(e: &DriveEvent, own: &DriveConfig, prefix: &str) {
             tracing::warn!("lifecycle: safe stop ({reason})");
         }
         DriveEvent::DeviceFailed { error } => tracing::error!("lifecycle: error: {error}"),
+        DriveEvent::IdleFailed { error } => {
+            tracing::error!("idle, outside a session: {error}");
+        }
         DriveEvent::EmergencyStop => {
             tracing::warn!("emergency stop: safe output until the next session");
         }
