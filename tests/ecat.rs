@@ -35,11 +35,12 @@ fn refused(out: &Output, parts: &[&str]) {
 /// and ecm1, and `far` (a shell command) on ecm1.
 fn in_netns(far: &str, args: &[&str]) -> Output {
     // The far end runs in the background with no stdio of ours (it would hold the
-    // pipes open) and is killed when ecat-drive has ended.
+    // pipes open) and is killed when ecat-drive has ended (`$!`: the last background
+    // process, the far end's; a non-interactive sh has no job table to ask).
     let script = format!(
         "set -e; ip link add ecm0 type veth peer name ecm1; ip link set lo up; \
          ip link set ecm0 up; ip link set ecm1 up; {far} \
-         set +e; \"$0\" \"$@\"; rc=$?; kill $(jobs -p) 2>/dev/null; exit $rc"
+         set +e; \"$0\" \"$@\"; rc=$?; [ -n \"$!\" ] && kill $! 2>/dev/null; exit $rc"
     );
     Command::new("unshare")
         .args(["-n", "sh", "-c", &script])
@@ -97,6 +98,37 @@ fn a_bus_it_cannot_serve_is_refused_at_start_naming_the_key_or_the_subdevice() {
         &out,
         &["ethercat.axis[0].increments_per_revolution", "8192"],
     );
+    // A real drive is served in real time, and never without the drive watchdog.
+    let out = ecat_drive()
+        .args([
+            "--preset",
+            "ecat-motor",
+            "--set",
+            &set_prefix,
+            "--mode",
+            "lockstep",
+        ])
+        .output()
+        .expect("spawn");
+    refused(&out, &["runtime.mode = \"lockstep\"", "in real time"]);
+    let out = ecat_drive()
+        .args([
+            "--preset",
+            "ecat-motor",
+            "--set",
+            &set_prefix,
+            "--watchdog-ms",
+            "0",
+        ])
+        .output()
+        .expect("spawn");
+    refused(&out, &["the drive watchdog is off", "last torque"]);
+    // A link that is down: every send fails; the discovery ends, it does not spin.
+    let out = in_netns(
+        "ip link set ecm0 down;",
+        &["--preset", "ecat-motor", "--set", &set_prefix],
+    );
+    refused(&out, &["ecm0: discovering the SubDevices"]);
     // A port with nothing on it: the first frame of the discovery times out.
     let out = in_netns("", &["--preset", "ecat-motor", "--set", &set_prefix]);
     refused(&out, &["ecm0: discovering the SubDevices", "timeout"]);

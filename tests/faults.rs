@@ -608,10 +608,11 @@ fn a_start_far_from_the_trajectory_never_enables_the_drive() {
         d.log
     );
     assert!(d.rows.is_empty(), "no cycle ran: {:?}", d.rows.first());
+    let hooks = d.hooks();
     assert!(
-        !d.hooks().iter().any(|h| h == "activate"),
-        "{:?}",
-        d.hooks()
+        hooks.iter().any(|h| h == "configure"),
+        "the drive's log: {hooks:?}"
     );
+    assert!(!hooks.iter().any(|h| h == "activate"), "{hooks:?}");
     assert!(d.latched().ends_with("immediate safe output"), "{}", d.json);
 }

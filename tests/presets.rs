@@ -455,8 +455,8 @@ fn an_ethercat_section_loads_and_a_bad_one_is_refused_naming_the_key() {
     );
     let cases: [(String, &[&str]); 9] = [
         (
-            bus(good, "sm_watchdog_ms=0.5, "),
-            &["ethercat.sm_watchdog_ms", "0.5"],
+            bus(good, "sm_watchdog_ms=10, "),
+            &["ethercat.sm_watchdog_ms", "10", "[20, 6000)"],
         ),
         (
             bus(good, "distributed_clocks=true, "),

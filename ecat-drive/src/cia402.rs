@@ -78,8 +78,12 @@ pub enum Want {
     /// Operation enabled: torque follows the target (the session's `activate`), through
     /// a fault reset if the drive is in fault.
     Enabled,
-    /// Switched on, no torque (`deactivate`): ready to be enabled again at once.
+    /// Switched on, no torque (`deactivate`): ready to be enabled again at once. A
+    /// drive fault latches.
     Disabled,
+    /// Switched on as `Disabled`, through a fault reset if the drive is in fault: the
+    /// handshake's `configure`, since a new session is the operator's reset.
+    Reset,
     /// The safe output: power stage off (`safe_stop`, shutdown). Disable voltage is
     /// accepted from every state but fault reaction, and the drive coasts.
     Off,
@@ -121,7 +125,7 @@ impl Master {
             (Want::Off, _) => (cw::DISABLE_VOLTAGE, Progress::Going),
             (_, S::FaultReactionActive) => (cw::DISABLE_VOLTAGE, Progress::Going),
             (Want::Disabled, S::Fault) => (cw::DISABLE_VOLTAGE, Progress::Faulted),
-            (Want::Enabled, S::Fault) => {
+            (Want::Enabled | Want::Reset, S::Fault) => {
                 // The reset acts on its rising edge: a word without it first.
                 if self.last & cw::FAULT_RESET != 0 {
                     (cw::DISABLE_VOLTAGE, Progress::Going)
@@ -136,10 +140,12 @@ impl Master {
             }
             (_, S::SwitchOnDisabled) => (cw::SHUTDOWN, Progress::Going),
             (_, S::ReadyToSwitchOn) => (cw::SWITCH_ON, Progress::Going),
-            (Want::Disabled, S::SwitchedOn) => (cw::SWITCH_ON, Progress::Done),
+            (Want::Disabled | Want::Reset, S::SwitchedOn) => (cw::SWITCH_ON, Progress::Done),
             (Want::Enabled, S::SwitchedOn) => (cw::ENABLE_OPERATION, Progress::Going),
             (Want::Enabled, S::OperationEnabled) => (cw::ENABLE_OPERATION, Progress::Done),
-            (Want::Disabled, S::OperationEnabled) => (cw::DISABLE_OPERATION, Progress::Going),
+            (Want::Disabled | Want::Reset, S::OperationEnabled) => {
+                (cw::DISABLE_OPERATION, Progress::Going)
+            }
         };
         self.last = word;
         (word, progress)
@@ -215,6 +221,32 @@ mod tests {
             "not {want:?} in {limit} cycles: {:?}, sent {words:x?}",
             d.state
         );
+    }
+
+    #[test]
+    fn a_new_session_resets_a_drive_fault_and_a_disable_leaves_it_latched() {
+        let faulted = || Drive {
+            state: State::Fault,
+            last_cw: 0,
+        };
+        // Disabled (after a session, idling): the fault stays, the master says so.
+        let (mut d, mut m) = (faulted(), Master::new());
+        let (w, p) = m.step(d.statusword(), Want::Disabled);
+        d.take(w);
+        assert_eq!((p, d.state), (Progress::Faulted, State::Fault));
+        // Reset (the handshake's configure): fault reset on its edge, then switched on.
+        let (mut d, mut m) = (faulted(), Master::new());
+        let (_, words) = drive_to(&mut d, &mut m, Want::Reset, 10);
+        assert_eq!(words[0], cw::FAULT_RESET, "{words:x?}");
+        assert_eq!(d.state, State::SwitchedOn);
+        // From operation enabled, Reset disables as Disabled does.
+        let mut d = Drive {
+            state: State::OperationEnabled,
+            last_cw: 0,
+        };
+        let (_, words) = drive_to(&mut d, &mut Master::new(), Want::Reset, 10);
+        assert_eq!(words[0], cw::DISABLE_OPERATION);
+        assert_eq!(d.state, State::SwitchedOn);
     }
 
     #[test]

@@ -95,6 +95,19 @@ impl EthercatDrive {
         Ok(())
     }
 
+    /// Torque off and the power stage off, in one frame, whatever the state; from then
+    /// on (idling too) disable voltage until the next session. Sent at once, its answer
+    /// not awaited: on a broken wire it would cost a PDU timeout.
+    fn power_off(&mut self) {
+        self.want = Want::Off;
+        for o in &mut self.outputs[..self.axes] {
+            o.controlword = cw::DISABLE_VOLTAGE;
+            o.target_torque = 0;
+        }
+        self.bus.send(&self.outputs[..self.axes]);
+        self.last_frame = Instant::now();
+    }
+
     /// Steps every axis' state machine toward `want`, a frame every `pace`, until all
     /// are there: bounded by `limit`.
     fn transition(
@@ -105,7 +118,7 @@ impl EthercatDrive {
     ) -> Result<(), DeviceError> {
         self.want = want;
         let began = Instant::now();
-        while began.elapsed() < limit {
+        loop {
             let mut done = true;
             for i in 0..self.axes {
                 let (word, p) = self.masters[i].step(self.inputs[i].statusword, want);
@@ -119,6 +132,10 @@ impl EthercatDrive {
             }
             if done {
                 return Ok(());
+            }
+            // Checked after the state above: a transition done on the last frame is done.
+            if began.elapsed() >= limit {
+                break;
             }
             self.exchange()?;
             if !pace.is_zero() {
@@ -149,11 +166,22 @@ impl DriveDevice for EthercatDrive {
         }
         // The first inputs, then switched on: an enable takes one transition.
         self.exchange()?;
-        self.transition(Want::Disabled, PACE, TRANSITION_LIMIT)
+        // A new session is the operator's reset: a drive fault is cleared here, and
+        // only here (it latches while idling and after a disable).
+        self.transition(Want::Reset, PACE, TRANSITION_LIMIT)?;
+        self.want = Want::Disabled;
+        Ok(())
     }
 
     fn activate(&mut self) -> Result<(), DeviceError> {
-        self.transition(Want::Enabled, Duration::ZERO, ENABLE_LIMIT)
+        let enabled = self.transition(Want::Enabled, Duration::ZERO, ENABLE_LIMIT);
+        if enabled.is_err() {
+            // Not enabled in time, or failed on the way: the drive must not finish
+            // enabling on its own. Power off at once, as the safe stop does (the server
+            // calls no safe stop for a device that never became active).
+            self.power_off();
+        }
+        enabled
     }
 
     fn deactivate(&mut self) -> Result<(), DeviceError> {
@@ -161,16 +189,7 @@ impl DriveDevice for EthercatDrive {
     }
 
     fn safe_stop(&mut self, _reason: Faults, _at_ns: u64) {
-        // Torque off and the power stage off, in one frame, whatever the state.
-        self.want = Want::Off;
-        for o in &mut self.outputs[..self.axes] {
-            o.controlword = cw::DISABLE_VOLTAGE;
-            o.target_torque = 0;
-        }
-        // Sent at once, its answer not awaited: on a broken wire it would cost a PDU
-        // timeout, and the fault is answered without it.
-        self.bus.send(&self.outputs[..self.axes]);
-        self.last_frame = Instant::now();
+        self.power_off();
     }
 
     fn shutdown(&mut self) {
@@ -205,8 +224,12 @@ impl DriveDevice for EthercatDrive {
     /// a session, disable voltage after a fault): a drive whose SM watchdog is on would
     /// otherwise leave OP while no controller runs, and the next handshake would fail.
     fn idle(&mut self, _at_ns: u64) -> Result<(), DeviceError> {
-        if self.want == Want::Enabled || self.last_frame.elapsed() < IDLE_PERIOD {
+        if self.last_frame.elapsed() < IDLE_PERIOD {
             return Ok(());
+        }
+        // The server idles only a device that is not active: nothing enabled stays so.
+        if self.want == Want::Enabled {
+            self.want = Want::Off;
         }
         for i in 0..self.axes {
             let (word, _) = self.masters[i].step(self.inputs[i].statusword, self.want);

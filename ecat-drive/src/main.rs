@@ -66,7 +66,22 @@ fn run(cli: &Cli, stop: &AtomicBool) -> Result<(), AppError> {
         return Err(AppError::NoBus(preset.name().to_owned()));
     };
     let realtime = preset.runtime.mode == Mode::Realtime;
+    if !realtime {
+        return Err(AppError::Arg(format!(
+            "preset {}: runtime.mode = \"lockstep\": ecat-drive serves real drives, in real \
+             time (in lockstep time passes only with commands; a motor's does not)",
+            preset.name()
+        )));
+    }
     let watchdog = cli.serving.watchdog_s(&preset).map_err(AppError::Arg)?;
+    if watchdog.is_none() {
+        return Err(AppError::Arg(
+            "the drive watchdog is off (--watchdog-ms 0 or runtime.watchdog_ms = 0): \
+             ecat-drive needs one, or a controller that stops would leave the motor at \
+             its last torque"
+                .into(),
+        ));
+    }
     let axes = preset.drive.axes;
     let names: Vec<&str> = preset.drive.axis[..axes].iter().map(|a| a.name()).collect();
     let bus = Bus::start(&params, axes, &names).map_err(AppError::Bus)?;

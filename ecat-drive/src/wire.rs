@@ -9,9 +9,9 @@
 //! future instead, on the calling thread: poll it (it queues its frames), send what is
 //! queued, wait on the socket up to [`POLL_STEP`], hand every frame that arrived to
 //! ethercrab, poll again. A reply ethercrab cannot match is counted
-//! ([`Wire::unmatched`]) and dropped. The cycle's exchange then costs no wake-up of
-//! another thread, and nothing on it allocates a buffer: frames are received into
-//! [`Wire`]'s own.
+//! ([`Wire::unmatched`]) and dropped. The cycle's round trip then waits on no other
+//! thread, and nothing on it allocates a buffer: frames are received into [`Wire`]'s
+//! own. (ethercrab's per-frame timeout timer still notifies async-io's thread.)
 //!
 //! The socket never sees our own transmissions, so every frame it reads is a reply: the
 //! wire marks each as a first ESC would (the locally administered bit of the source
@@ -188,8 +188,11 @@ impl Wire {
                 }
             });
             if sent.is_err() {
-                // The frame is released and will time out: the caller's bound sees it.
+                // ethercrab puts the frame back as sendable, first in line: trying again
+                // here would spin on it (a link down fails every send). The next poll
+                // of the future checks its timeout, the caller's bound ends it.
                 failed += 1;
+                break;
             }
         }
         self.send_errors += failed;
@@ -206,8 +209,28 @@ impl Wire {
             tv_sec: 0,
             tv_nsec: step.as_nanos() as libc::c_long,
         };
+        debug_assert!(step < Duration::from_secs(1), "tv_nsec holds less than 1 s");
         // SAFETY: one pollfd we own; no signal mask change.
         let r = unsafe { libc::ppoll(&raw mut pfd, 1, &raw const ts, std::ptr::null()) };
+        if r > 0 && pfd.revents & libc::POLLERR != 0 {
+            // A pending socket error (the link went down) keeps ppoll returning at once:
+            // read it to clear it, and wait the step out so that the caller does not
+            // spin.
+            let mut err: libc::c_int = 0;
+            let mut len = size_of::<libc::c_int>() as libc::socklen_t;
+            // SAFETY: our fd, an int and its length.
+            unsafe {
+                libc::getsockopt(
+                    self.fd,
+                    libc::SOL_SOCKET,
+                    libc::SO_ERROR,
+                    (&raw mut err).cast(),
+                    &raw mut len,
+                );
+            }
+            std::thread::sleep(step);
+            return false;
+        }
         r > 0 && pfd.revents & libc::POLLIN != 0
     }
 

@@ -123,6 +123,9 @@ impl<D: DriveDevice> DriveDevice for Probe<D> {
         }
         self.inner.read(counts, at_ns)
     }
+    fn idle(&mut self, at_ns: u64) -> Result<(), DeviceError> {
+        self.inner.idle(at_ns)
+    }
 }
 
 /// A drive whose feedback is exactly predictable: every axis integrates its output,

@@ -154,4 +154,7 @@ impl<D: DriveDevice + ?Sized> DriveDevice for Box<D> {
     fn read(&mut self, counts: &mut [u32], at_ns: u64) -> Result<(), DeviceError> {
         (**self).read(counts, at_ns)
     }
+    fn idle(&mut self, at_ns: u64) -> Result<(), DeviceError> {
+        (**self).idle(at_ns)
+    }
 }

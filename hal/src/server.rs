@@ -241,6 +241,8 @@ impl<D: DriveDevice> DriveServer<D> {
     /// Answers a handshake at transport time `now_ns`. See the module docs.
     pub fn on_session(&mut self, request: &SessionRequest, now_ns: u64) -> SessionReply {
         let _ = now_ns;
+        // A failure while idling is told again if it comes back after this handshake.
+        self.idle_failing = false;
         let deactivation_failed = if self.state == State::Active {
             self.deactivate();
             self.state == State::Faulted

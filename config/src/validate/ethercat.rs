@@ -137,7 +137,8 @@ pub(super) fn ethercat(
     let sm_watchdog_100us = match raw.sm_watchdog_ms {
         None => None,
         Some(ms) => {
-            let ms = c.range("ethercat.sm_watchdog_ms", ms, 2.0, true, 6000.0)?;
+            // At least twice the serve loop's longest idle wait (10 ms), with margin.
+            let ms = c.range("ethercat.sm_watchdog_ms", ms, 20.0, true, 6000.0)?;
             Some((ms * 10.0).round() as u16)
         }
     };
