@@ -446,7 +446,10 @@ impl<D: DriveDevice> DriveServer<D> {
 
     fn fault(&mut self, reason: Faults, at_ns: u64) {
         self.faults |= reason;
-        if self.state == State::Active {
+        // Active, or agreed and not yet enabled (a failed enable, the e-stop before the
+        // first command): a drive whose stage a session powered (switched on) is taken
+        // to its safe output too.
+        if matches!(self.state, State::Active | State::Ready) {
             self.device.safe_stop(reason, at_ns);
             self.event(DriveEvent::SafeStop { reason, at_ns });
         }
@@ -919,5 +922,14 @@ pub(crate) mod tests {
         s.idle(10 * MS);
         assert_eq!(idles(&s), before + 1);
         assert_eq!(s.state(), State::Faulted);
+        // A session's device is taken to its safe output, enabled or not.
+        assert!(
+            s.device()
+                .calls
+                .iter()
+                .any(|c| matches!(c, Call::SafeStop(Faults::DEVICE, _))),
+            "{:?}",
+            s.device().calls
+        );
     }
 }
