@@ -121,3 +121,25 @@ impl DriveProcessArgs {
         }
     }
 }
+
+/// The exit code of a usage error (a mistyped flag, a bad value): sysexits' `EX_USAGE`,
+/// apart from every code a run's ending or a goal's result uses.
+pub const EXIT_USAGE: u8 = 64;
+
+/// Parses the process' command line as every binary of the project does. A usage error
+/// prints clap's message and exits [`EXIT_USAGE`]; `--help` and `--version` print and
+/// exit 0. With `TDC_CHECK_ARGS` set in the environment, a command line that parses
+/// exits 0 at once: the test of the docs' commands uses it to check every command the
+/// docs tell a user to type, without running it.
+pub fn parse<C: clap::Parser>() -> C {
+    match C::try_parse() {
+        Ok(_) if std::env::var_os("TDC_CHECK_ARGS").is_some() => std::process::exit(0),
+        Ok(cli) => cli,
+        Err(e) => {
+            let usage = e.use_stderr();
+            // Printing can fail only on a closed stream; the exit code says it all.
+            let _ = e.print();
+            std::process::exit(if usage { i32::from(EXIT_USAGE) } else { 0 })
+        }
+    }
+}

@@ -7,12 +7,12 @@
 # stops on SIGINT with 130, and that nothing of the prefix is left in /dev/shm or
 # /tmp/iceoryx2 afterwards.
 #
-# usage: scripts/check-python-client.sh [PYTHON=target/ci-venv/bin/python] [BIN_DIR=target/release]
+# usage: clients/python/check.sh [PYTHON=target/ci-venv/bin/python] [BIN_DIR=target/release]
 # PYTHON must have iceoryx2==0.10.0 installed. Needs root like every real-time run
 # (SCHED_FIFO, mlockall). The drive watchdog is off and the feedback deadline 1 s, as in
-# scripts/bench-exchange.sh: a pause of this shared VM must not fail a client check.
+# bench/exchange.sh: a pause of this shared VM must not fail a client check.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 py=${1:-target/ci-venv/bin/python}
 bin=${2:-target/release}
 client=clients/python/tdc_client.py

@@ -5,8 +5,8 @@
 # cyclictest measures what the operating system gives a thread that does nothing; the
 # difference is what the service adds.
 #
-# usage: scripts/bench-rt.sh [DURATION_S=60] [CPU=1] [PRIORITY=80] [CONTROLLER ARGS...]
-#   e.g. scripts/bench-rt.sh 60 none 80 --backend iceoryx2 --spawn-plant
+# usage: bench/rt.sh [DURATION_S=60] [CPU=1] [PRIORITY=80] [CONTROLLER ARGS...]
+#   e.g. bench/rt.sh 60 none 80 --backend iceoryx2 --spawn-plant
 # Needs root (SCHED_FIFO, mlockall) and cyclictest (apt-get install rt-tests).
 # The drive watchdog is off (runtime.watchdog_ms = 0, passed on to a spawned plant-sim):
 # this measures timing, and a hypervisor pause longer than the watchdog would otherwise

@@ -4,10 +4,10 @@
 # then 3 (`tdcctl watch --interval-ms ${MONITOR_INTERVAL_MS:-0}`: 0 reads every sample), back to back with the same
 # binaries; prints compute and exchange p50/p99 and overruns of both.
 #
-# usage: scripts/bench-state-stream.sh [DURATION_S=20] [BIN_DIR=target/release]
+# usage: bench/state-stream.sh [DURATION_S=20] [BIN_DIR=target/release]
 # MONITOR=foxglove runs three Foxglove bridges (`tdcctl foxglove`, every sample) as
 # the monitors instead of `tdcctl watch`, each with a WebSocket client subscribed to
-# /tdc/state (scripts/ws_subscribe.py, in a venv made at target/bench-venv with the
+# /tdc/state (bench/ws_subscribe.py, in a venv made at target/bench-venv with the
 # `websockets` package), so that every sample is encoded and sent.
 # PIN=1 pins as a deployment would: the controller's loop to CPU 1, plant-sim's to
 # CPU 0, the monitors (taskset) to CPU 1 beside the loop, which they cannot preempt
@@ -50,7 +50,7 @@ for monitors in 0 3; do
             "${pin_mon[@]}" "$bin/tdcctl" --service-prefix "$prefix" foxglove --port "$port" \
                 --rate-hz 0 --idle-s 3 2>> "$out/monitors-$monitors.log" &
             pids+=("$!")
-            "${pin_mon[@]}" "$venv/bin/python" scripts/ws_subscribe.py "ws://127.0.0.1:$port" \
+            "${pin_mon[@]}" "$venv/bin/python" bench/ws_subscribe.py "ws://127.0.0.1:$port" \
                 --seconds "$((duration + 10))" >> "$out/clients-$monitors.log" 2>&1 &
             clients+=("$!")
         else

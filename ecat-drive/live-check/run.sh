@@ -5,14 +5,14 @@
 # project: build it yourself and point this script at it.
 #
 #   KICKCAT_SIM=/path/to/network_simulator KICKCAT_ESI=/path/to/ecat402-drive.xml \
-#       scripts/ecat-live-check.sh [OUT_DIR] [RUNS]
+#       ecat-drive/live-check/run.sh [OUT_DIR] [RUNS]
 #
 # It runs, each against a fresh emulated bus (the motor at 0):
 #   1. ecat-drive with a wrong product code: refused at start, naming the axis;
 #   2. a controller whose encoder differs: refused at the handshake, naming the field;
 #   3. RUNS times 10 s of TDCGE in real time on the emulated motor, and RUNS times the
 #      same over plant-sim (the ecat-motor preset's model of the same axis);
-#   4. through scripts/ecat_wire.py: a drive fault (the statusword reads FAULT, 0x603F
+#   4. through ecat-drive/live-check/ecat_wire.py: a drive fault (the statusword reads FAULT, 0x603F
 #      0x2310) and a wire break (every frame dropped), 1.5 s into a run; the wire prints
 #      the reaction it sees on the MainDevice's frames;
 #   5. with the SubDevice's SM watchdog at 100 ms (the preset's, read back at start):
@@ -28,14 +28,14 @@
 #      every command frame timed against its SYNC0; then the three drives of step 7
 #      with distributed clocks;
 #   9. KickCAT's own wire break (its break/heal control channel, driven by
-#      scripts/kickcat_link.py) between the first and the second of the three drives,
+#      ecat-drive/live-check/kickcat_link.py) between the first and the second of the three drives,
 #      1.5 s into a run; a handshake while the wire is broken; the wire healed, and a
-#      serving controller moves the three motors home on the whole bus. scripts/ecat_wire.py, in front, prints the working counter
+#      serving controller moves the three motors home on the whole bus. ecat-drive/live-check/ecat_wire.py, in front, prints the working counter
 #      the MainDevice got back and the reaction it sent.
 # Everything lands in OUT_DIR (default target/ecat-live): logs, recordings, summaries
 # and report.md. Needs ip (iproute2) and python3; the binaries are built first.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 : "${KICKCAT_SIM:?set KICKCAT_SIM to KickCAT's network_simulator}"
 : "${KICKCAT_ESI:?set KICKCAT_ESI to KickCAT's simulation/slave_configs/ecat402-drive.xml}"
 out=${1:-target/ecat-live}
@@ -90,7 +90,7 @@ up() {
     sim=$!
     pids+=($sim)
     if [ "$1" = wire ]; then
-        ip netns exec $ns python3 scripts/ecat_wire.py ecm1 ecs1 > "$out/wire-$2.log" 2>&1 &
+        ip netns exec $ns python3 ecat-drive/live-check/ecat_wire.py ecm1 ecs1 > "$out/wire-$2.log" 2>&1 &
         wire=$!
         pids+=($wire)
     fi
@@ -298,7 +298,7 @@ ip -n $ns link add ecm0 type veth peer name ecm1
 ip -n $ns link add ecs1 type veth peer name ecs0
 for l in lo ecm0 ecm1 ecs0 ecs1; do ip -n $ns link set "$l" up; done
 # The control channel first: the simulator attaches to it at start.
-python3 scripts/kickcat_link.py ${prefix}_link 0 1 > "$out/link.log" 2>&1 &
+python3 ecat-drive/live-check/kickcat_link.py ${prefix}_link 0 1 > "$out/link.log" 2>&1 &
 link=$!
 pids+=($link)
 wait_for "$out/link.log" "ready" 5
@@ -306,7 +306,7 @@ ip netns exec $ns "$KICKCAT_SIM" -i ecs0 --control ${prefix}_link -s "$out/motor
     "$out/motor.json" "$out/motor.json" > "$out/sim.log" 2>&1 &
 pids+=($!)
 # Three axes: inputs 3 x 10 bytes, then outputs 3 x 5 (axis 0's controlword at 30).
-ip netns exec $ns python3 scripts/ecat_wire.py ecm1 ecs1 --pdi-bytes 45 --cw-offset 30 \
+ip netns exec $ns python3 ecat-drive/live-check/ecat_wire.py ecm1 ecs1 --pdi-bytes 45 --cw-offset 30 \
     --torque-offset 33 --wkc 9 > "$out/wire-link.log" 2>&1 &
 pids+=($!)
 sleep 1

@@ -15,7 +15,7 @@ On top of that relay, two faults for the live check of docs/ethercat.md:
 With --wkc N (the working counter of a whole bus's LRW), the wire also watches the
 replies: each change between whole and short is printed, with the working counter (a
 short one: a SubDevice cut off the bus, for instance by KickCAT's break/heal channel,
-see scripts/kickcat_link.py); a reply that turns short arms the watch for the reaction
+see ecat-drive/live-check/kickcat_link.py); a reply that turns short arms the watch for the reaction
 below, as a fault does.
 
 Each toggle is printed with the number of frames relayed so far. After a fault is

@@ -4,7 +4,7 @@
 # prints exchange p50/p99 of both, their ratio, and (over iceoryx2) the CPU the drive
 # spent polling per cycle, from plant-sim's "stopped" log line.
 #
-# usage: scripts/bench-exchange.sh [DURATION_S=20] [BIN_DIR=target/release]
+# usage: bench/exchange.sh [DURATION_S=20] [BIN_DIR=target/release]
 # Needs root (SCHED_FIFO, mlockall). The drive watchdog is off (runtime.watchdog_ms = 0)
 # and the controller's feedback deadline 1 s: this VM's hypervisor pauses would otherwise
 # end runs on FAULT_WATCHDOG or a feedback timeout (rightly).
