@@ -67,7 +67,10 @@ fn a_killed_runs_mcap_recording_reads_back_with_the_mcap_package() {
 #[test]
 fn the_python_client_moves_the_arm_and_leaves_nothing_behind() {
     let Some(python) = python() else { return };
-    let bin_dir = bins::bin("controller").parent().expect("bin dir").to_path_buf();
+    let bin_dir = bins::bin("controller")
+        .parent()
+        .expect("bin dir")
+        .to_path_buf();
     let mut c = Command::new("bash");
     c.arg(workspace().join("clients/python/check.sh"))
         .arg(python)
