@@ -1179,3 +1179,103 @@ fn a_replay_of_a_served_recording_gives_its_commands_bit_for_bit_and_a_retune_di
     assert_ne!(code, Some(0));
     assert!(said.contains("k_ge_per_s") && said.contains("-3"), "{said}");
 }
+
+/// Part `part` of `parts` of goal `goal`: the waist to `to` and back to 0 over the
+/// second from `t0_s`.
+fn goal_part(goal: u64, part: u32, parts: u32, t0_s: f64, to: f64) -> hal::GoalRequest {
+    let mut r = hal::GoalRequest::new(hal::GoalRequest::FOLLOW, goal, 3);
+    (r.part, r.parts, r.count) = (part, parts, 2);
+    for (k, (dt, waist)) in [(0.5, to), (1.0, 0.0)].into_iter().enumerate() {
+        r.waypoints[k].t_s = t0_s + dt;
+        r.waypoints[k].pos[..3].copy_from_slice(&[
+            waist,
+            std::f64::consts::FRAC_PI_4,
+            std::f64::consts::PI,
+        ]);
+    }
+    r
+}
+
+#[test]
+fn a_trajectory_in_parts_runs_only_whole_and_a_late_twice_or_stray_part_aborts_it() {
+    let s = serve("atomic", "faraman-at2", &[]);
+    let client =
+        hal::ipc::command::CommandClient::open(&IpcConfig::new(&s.prefix)).expect("command client");
+    let answer = |r: &hal::GoalRequest| {
+        let pending = client.send(r).expect("send");
+        pending
+            .next(Duration::from_secs(5))
+            .expect("receive")
+            .expect("an answer within 5 s")
+    };
+    let aborted = |r: &hal::GoalRequest, why: &str| {
+        let a = answer(r);
+        assert_eq!(
+            (a.goal, a.result_name()),
+            (r.goal, "aborted"),
+            "{}",
+            a.reason()
+        );
+        assert!(a.reason().contains(why), "{:?} lacks {why:?}", a.reason());
+    };
+    // A paused client: its second part comes 10.5 s after its first.
+    assert_eq!(answer(&goal_part(1, 0, 2, 0.0, 0.03)).result_name(), "part");
+    std::thread::sleep(Duration::from_millis(10_500));
+    let late = "goal 1 aborted: part 2 of 2 did not come within 10 s";
+    aborted(&goal_part(1, 1, 2, 1.0, 0.03), late);
+    // Twice, then the rest of that goal: each part told the same abort.
+    assert_eq!(answer(&goal_part(2, 0, 3, 0.0, 0.03)).result_name(), "part");
+    aborted(
+        &goal_part(2, 0, 3, 0.0, 0.03),
+        "goal 2 aborted: part 1 of 3 came twice",
+    );
+    aborted(&goal_part(2, 1, 3, 1.0, 0.03), "came twice");
+    aborted(&goal_part(2, 2, 3, 2.0, 0.03), "came twice");
+    // Out of order, a first part missing, a count that changes.
+    assert_eq!(answer(&goal_part(3, 0, 3, 0.0, 0.03)).result_name(), "part");
+    aborted(
+        &goal_part(3, 2, 3, 2.0, 0.03),
+        "part 3 of 3 came before part 2",
+    );
+    aborted(&goal_part(4, 1, 2, 1.0, 0.03), "part 2 of 2 came first");
+    assert_eq!(answer(&goal_part(5, 0, 3, 0.0, 0.03)).result_name(), "part");
+    aborted(
+        &goal_part(5, 1, 2, 1.0, 0.03),
+        "part 2 says 2 parts, part 1 said 3",
+    );
+    assert_eq!(s.status()["goals_open"], 0);
+    // Nothing of those moved the arm; a whole one does, and succeeds.
+    assert_eq!(answer(&goal_part(6, 0, 2, 0.0, 0.02)).result_name(), "part");
+    let pending = client.send(&goal_part(6, 1, 2, 1.0, 0.02)).expect("send");
+    let accepted = pending
+        .next(Duration::from_secs(5))
+        .expect("receive")
+        .expect("accepted");
+    assert_eq!(accepted.result_name(), "accepted", "{}", accepted.reason());
+    let done = pending
+        .next(Duration::from_secs(30))
+        .expect("receive")
+        .expect("its end");
+    assert_eq!(done.result_name(), "succeeded", "{}", done.reason());
+    assert!(done.cycle - accepted.cycle >= 1990, "{accepted:?} {done:?}");
+    drop(client);
+    let rows = s.finish(0);
+    let before: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.0 < accepted.cycle)
+        .map(|r| r.1)
+        .collect();
+    let spread = before.iter().copied().fold(f64::MIN, f64::max)
+        - before.iter().copied().fold(f64::MAX, f64::min);
+    assert!(
+        before.len() > 10_000 && spread < 1e-9,
+        "the waist held until goal 6: {} rows, spread {spread}",
+        before.len()
+    );
+    let peak = rows
+        .iter()
+        .filter(|r| r.0 >= accepted.cycle && r.0 <= done.cycle)
+        .map(|r| r.1)
+        .fold(0.0, f64::max);
+    assert!((peak - 0.02).abs() < 1e-3, "goal 6 ran whole: peak {peak}");
+}

@@ -181,15 +181,17 @@ class GoalRequest(ctypes.Structure):
         ("count", ctypes.c_uint32),  # waypoints used, 1 to GOAL_WAYPOINTS (FOLLOW)
         ("goal", ctypes.c_uint64),  # the client's id of the goal, echoed
         ("axes", ctypes.c_uint32),  # joints the waypoints give: the controller's
-        # 1: another part of the same trajectory follows under the same goal id
-        # (0: the last or only part). Named `reserved` in older Rust sources.
-        ("more", ctypes.c_uint32),
+        # this message's index among the trajectory's parts, 0 to parts - 1, sent in
+        # order under the same goal id; it runs only once the last part has come
+        ("part", ctypes.c_uint32),
+        ("parts", ctypes.c_uint32),  # how many parts: 1 to 256 (1: the only part)
+        ("reserved", ctypes.c_uint32),
         ("waypoints", WireWaypoint * GOAL_WAYPOINTS),
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "tdc::GoalRequest.v1"
+        return "tdc::GoalRequest.v2"
 
 
 class GoalResponse(ctypes.Structure):
@@ -201,7 +203,7 @@ class GoalResponse(ctypes.Structure):
     ABORTED = 4
     PREEMPTED = 5
     STOPPED = 6  # a STOP done: at rest, holding
-    PART = 7  # a part of a multi-part trajectory (more = 1) taken; not sent here
+    PART = 7  # a part of a multi-part trajectory (not the last) taken; not sent here
     NAMES = {1: "accepted", 2: "refused", 3: "succeeded", 4: "aborted",
              5: "preempted", 6: "stopped", 7: "part"}
 
@@ -238,7 +240,7 @@ _LAYOUT = {
     JointState: (7 * 8 + NAME_BYTES, 8),  # 72
     StateSample: (2 * 8 + 8 + 4 * 4 + 4 * 8 + MAX_AXES * 72, 8),  # 504
     WireWaypoint: (8 + 2 * 4 + 3 * MAX_AXES * 8, 8),  # 160
-    GoalRequest: (2 * 4 + 8 + 2 * 4 + GOAL_WAYPOINTS * 160, 8),  # 2584
+    GoalRequest: (2 * 4 + 8 + 4 * 4 + GOAL_WAYPOINTS * 160, 8),  # 2592
     GoalResponse: (8 + 2 * 4 + 8 + REASON_BYTES, 8),  # 224
 }
 for _t, (_size, _align) in _LAYOUT.items():
@@ -460,7 +462,8 @@ def move_request(goal: int, target: Sequence[float], duration_s: float) -> GoalR
     request.count = 1
     request.goal = goal
     request.axes = len(target)
-    request.more = 0
+    request.part = 0
+    request.parts = 1
     w = request.waypoints[0]
     w.t_s = duration_s
     w.has = WireWaypoint.HAS_VEL

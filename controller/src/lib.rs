@@ -26,6 +26,7 @@ pub mod envelope;
 #[cfg(feature = "app")]
 pub mod lab;
 pub mod law;
+pub mod parts;
 pub mod plan;
 pub mod progress;
 pub mod recorder;

@@ -17,6 +17,7 @@ use hal::ipc::{IpcConfig, IpcError};
 use hal::{GoalRequest, GoalResponse, MAX_AXES, ParamRequest, ParamResponse};
 
 use crate::command::{Command, CommandThreadEnd, Event, LoopStatus};
+use crate::parts::{Assembly, Offer, PARTS_TIMEOUT};
 use crate::plan::{Plan, Waypoint};
 use crate::recorder::Note;
 
@@ -125,9 +126,6 @@ pub fn waypoints(request: &GoalRequest, axes: usize) -> Result<Vec<Waypoint>, St
             request.waypoints.len()
         ));
     }
-    if request.more > 1 {
-        return Err(format!("more = {}: must be 0 or 1", request.more));
-    }
     Ok(request.waypoints[..n]
         .iter()
         .map(|w| {
@@ -142,15 +140,6 @@ pub fn waypoints(request: &GoalRequest, axes: usize) -> Result<Vec<Waypoint>, St
         })
         .collect())
 }
-
-/// A trajectory arriving in parts: what has come, and when the last part came.
-struct Parts {
-    waypoints: Vec<Waypoint>,
-    last: Instant,
-}
-
-/// A part-trajectory whose next part has not come for this long is dropped.
-const PARTS_TIMEOUT: Duration = Duration::from_secs(10);
 
 fn law_name(law: config::LawKind) -> &'static str {
     match law {
@@ -216,8 +205,8 @@ struct Worker {
     next_id: u64,
     /// id → (the request being answered, the client's goal id)
     open: HashMap<u64, (ActiveGoal, u64)>,
-    /// (client, goal) → the parts of a trajectory so far.
-    parts: HashMap<(String, u64), Parts>,
+    /// (client, goal) → the parts of a trajectory so far, and the goals dropped.
+    parts: Assembly<(String, u64)>,
     /// id → (a set, reset or enable awaiting the loop, the text of its answer)
     sets: HashMap<u64, (hal::ipc::command::Active<ParamRequest>, String)>,
     latest: Option<LoopStatus>,
@@ -231,6 +220,10 @@ impl Worker {
     }
 
     fn goals(&mut self, quitting: bool) {
+        // A part-trajectory whose client went quiet is aborted (and remembered).
+        for (_, why) in self.parts.expire(Instant::now(), |k| k.1) {
+            tracing::warn!("{why}");
+        }
         while let Ok(Some(request)) = self.server.receive() {
             // The newest reference, for this request's plan.
             self.drain_status();
@@ -250,7 +243,7 @@ impl Worker {
             let limits = Limits::of(self.tunable.preset());
             match request.payload().kind {
                 GoalRequest::FOLLOW => {
-                    let mut part = match waypoints(request.payload(), limits.axes) {
+                    let part_waypoints = match waypoints(request.payload(), limits.axes) {
                         Ok(w) => w,
                         Err(why) => {
                             refuse(&why);
@@ -258,41 +251,33 @@ impl Worker {
                         }
                     };
                     let key = (format!("{:?}", request.origin()), goal);
-                    let so_far = self.parts.remove(&key).map(|p| p.waypoints);
-                    let mut all = so_far.unwrap_or_default();
-                    all.append(&mut part);
-                    if all.len() > GoalRequest::MAX_WAYPOINTS {
-                        refuse(&format!(
-                            "{} waypoints so far: a trajectory has at most {}",
-                            all.len(),
-                            GoalRequest::MAX_WAYPOINTS
-                        ));
-                        continue;
-                    }
-                    if request.payload().more == 1 {
-                        if self.parts.len() >= 4 * hal::ipc::command::MAX_CLIENTS {
-                            refuse("too many trajectories arriving in parts at once");
+                    let (part, parts) = (request.payload().part, request.payload().parts);
+                    let all = match self.parts.offer(
+                        key,
+                        goal,
+                        part,
+                        parts,
+                        part_waypoints,
+                        Instant::now(),
+                    ) {
+                        Offer::Complete(all) => all,
+                        Offer::Part(n) => {
+                            let so_far = format!("{n} waypoints so far");
+                            let r = GoalResponse::new(goal, GoalResponse::PART, 0, &so_far);
+                            let _ = respond(&request, &r);
                             continue;
                         }
-                        let n = all.len();
-                        self.parts.insert(
-                            key,
-                            Parts {
-                                waypoints: all,
-                                last: Instant::now(),
-                            },
-                        );
-                        let _ = respond(
-                            &request,
-                            &GoalResponse::new(
-                                goal,
-                                GoalResponse::PART,
-                                0,
-                                &format!("{n} waypoints so far"),
-                            ),
-                        );
-                        continue;
-                    }
+                        Offer::Aborted(why) => {
+                            tracing::warn!("{why}");
+                            let r = GoalResponse::new(goal, GoalResponse::ABORTED, 0, &why);
+                            let _ = respond(&request, &r);
+                            continue;
+                        }
+                        Offer::Refused(why) => {
+                            refuse(&why);
+                            continue;
+                        }
+                    };
                     let Some(status) = self.latest else {
                         refuse("the controller has not started its loop yet");
                         continue;
@@ -348,8 +333,6 @@ impl Worker {
                 )),
             }
         }
-        // A part-trajectory whose client went quiet is dropped.
-        self.parts.retain(|_, p| p.last.elapsed() < PARTS_TIMEOUT);
     }
 
     fn param_requests(&mut self, quitting: bool) {
@@ -581,7 +564,7 @@ impl CommandThread {
                     serving,
                     next_id: 0,
                     open: HashMap::new(),
-                    parts: HashMap::new(),
+                    parts: Assembly::new(4 * hal::ipc::command::MAX_CLIENTS, PARTS_TIMEOUT),
                     sets: HashMap::new(),
                     latest: None,
                 };

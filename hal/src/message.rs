@@ -300,11 +300,11 @@ pub struct WireWaypoint {
 }
 
 /// A request to the controller's command service `P/controller/command`
-/// (`tdc::GoalRequest.v1`).
+/// (`tdc::GoalRequest.v2`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "iceoryx2", derive(iceoryx2::prelude::ZeroCopySend))]
-#[cfg_attr(feature = "iceoryx2", type_name("tdc::GoalRequest.v1"))]
+#[cfg_attr(feature = "iceoryx2", type_name("tdc::GoalRequest.v2"))]
 pub struct GoalRequest {
     /// [`GoalRequest::FOLLOW`] (the waypoints, preempting any goal running) or
     /// [`GoalRequest::STOP`] (a controlled stop, then hold).
@@ -315,10 +315,15 @@ pub struct GoalRequest {
     pub goal: u64,
     /// The joints the waypoints give (FOLLOW, STREAM): must be the controller's.
     pub axes: u32,
-    /// FOLLOW: 1 if another part of this trajectory follows, under the same goal id,
-    /// from the same client (a long trajectory in several messages; each part but the
-    /// last is answered [`GoalResponse::PART`]); 0 for the last or only part.
-    pub more: u32,
+    /// FOLLOW: this message's index among the trajectory's parts, 0 to `parts - 1`
+    /// (a long trajectory in several messages, all under the same goal id from the
+    /// same client, sent in order; each part but the last is answered
+    /// [`GoalResponse::PART`], and the trajectory runs only once its last part came).
+    pub part: u32,
+    /// FOLLOW: how many parts the trajectory has, 1 to [`GoalRequest::MAX_PARTS`]
+    /// (1: the only part); the same in every part.
+    pub parts: u32,
+    pub reserved: u32,
     pub waypoints: [WireWaypoint; GOAL_WAYPOINTS],
 }
 
@@ -331,6 +336,8 @@ impl GoalRequest {
     pub const STREAM: u32 = 3;
     /// Waypoints of one trajectory over all its parts, at most.
     pub const MAX_WAYPOINTS: usize = 4096;
+    /// Parts of one trajectory, at most (its waypoints in full messages).
+    pub const MAX_PARTS: u32 = Self::MAX_WAYPOINTS.div_ceil(GOAL_WAYPOINTS) as u32;
 
     /// An empty request of `kind`.
     pub fn new(kind: u32, goal: u64, axes: usize) -> Self {
@@ -339,7 +346,9 @@ impl GoalRequest {
             count: 0,
             goal,
             axes: axes as u32,
-            more: 0,
+            part: 0,
+            parts: 1,
+            reserved: 0,
             waypoints: [WireWaypoint::default(); GOAL_WAYPOINTS],
         }
     }
@@ -820,6 +829,10 @@ pub struct SessionReply {
 }
 
 const _: () = assert!(core::mem::size_of::<DriveCommand>() == 32 + 8 * MAX_AXES);
+const _: () = assert!(
+    core::mem::size_of::<GoalRequest>()
+        == 32 + GOAL_WAYPOINTS * core::mem::size_of::<WireWaypoint>()
+);
 const _: () = assert!(core::mem::size_of::<WireDeviceError>() == 16 + DETAIL_BYTES);
 const _: () =
     assert!(core::mem::size_of::<DriveFeedback>() == 32 + 4 * MAX_AXES + 16 + DETAIL_BYTES);

@@ -782,7 +782,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
             for (k, chunk) in chunks.iter().enumerate() {
                 let mut request = GoalRequest::new(GoalRequest::FOLLOW, goal_id, names.len());
                 request.count = chunk.len() as u32;
-                request.more = u32::from(k + 1 < chunks.len());
+                (request.part, request.parts) = (k as u32, chunks.len() as u32);
                 for (w, from) in request.waypoints.iter_mut().zip(chunk.iter()) {
                     w.t_s = from.t_s;
                     w.pos = from.pos;
@@ -795,10 +795,10 @@ fn run(cli: &Cli) -> Result<u8, String> {
                         w.has |= 2;
                     }
                 }
-                if request.more == 0 {
+                if k + 1 == chunks.len() {
                     return send_goal_with(&client, &config, &request, *no_wait, cli.json);
                 }
-                // A part: answered at once, `part` or `refused`.
+                // A part: answered at once, `part`, `refused` or `aborted`.
                 let pending = client.send(&request).map_err(|e| e.to_string())?;
                 let r = pending
                     .next(Duration::from_secs(5))

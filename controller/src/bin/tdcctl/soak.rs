@@ -167,7 +167,7 @@ fn follow(
     for (k, chunk) in chunks.iter().enumerate() {
         let mut request = GoalRequest::new(GoalRequest::FOLLOW, goal, axes);
         request.count = chunk.len() as u32;
-        request.more = u32::from(k + 1 < chunks.len());
+        (request.part, request.parts) = (k as u32, chunks.len() as u32);
         for (w, (t, pos)) in request.waypoints.iter_mut().zip(chunk.iter()) {
             w.t_s = *t;
             w.pos = *pos;
@@ -179,7 +179,7 @@ fn follow(
                 .next(Duration::from_secs(1))
                 .map_err(|e| e.to_string())?
             {
-                Some(r) if r.result == GoalResponse::PART && request.more == 1 => break,
+                Some(r) if r.result == GoalResponse::PART && k + 1 < chunks.len() => break,
                 Some(r) if r.is_final() => return Ok(r),
                 Some(_) => last = Instant::now(),
                 None if !pending.is_connected() => {
