@@ -135,11 +135,12 @@ fn a_syntax_error_names_the_file() {
 
 #[test]
 fn an_endless_or_oversized_preset_file_is_refused_without_reading_it_whole() {
+    // A device is refused before it is read at all.
     let err = Source::file(std::path::Path::new("/dev/zero")).expect_err("endless");
-    assert!(matches!(err, ConfigError::TooLarge { .. }), "{err}");
+    assert!(matches!(err, ConfigError::Input(_)), "{err}");
     assert_mentions(
         &err.to_string(),
-        &["/dev/zero", "larger than 1048576 bytes"],
+        &["/dev/zero", "a character device, not a regular file"],
     );
     let dir = std::env::temp_dir().join(format!("tdc-presets-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp");

@@ -11,6 +11,7 @@
 //! so an override is validated exactly like the file.
 
 pub mod cli;
+pub mod input;
 pub mod raw;
 pub mod runtime;
 pub mod tunable;
@@ -41,6 +42,9 @@ pub enum ConfigError {
     },
     #[error("{file}: larger than {limit} bytes: a preset is a few KiB of TOML")]
     TooLarge { file: String, limit: u64 },
+    /// Not a regular file (a FIFO, a device, a directory).
+    #[error(transparent)]
+    Input(input::InputError),
     #[error("{file}: not valid TOML: {message}")]
     Syntax { file: String, message: String },
     #[error("{file}: key `{key}`: {message}")]
@@ -576,23 +580,15 @@ impl Source {
     pub const MAX_BYTES: u64 = 1 << 20;
 
     pub fn file(path: &Path) -> Result<Self, ConfigError> {
-        use std::io::Read as _;
         let label = path.display().to_string();
-        let io = |source| ConfigError::Io {
-            file: label.clone(),
-            source,
-        };
-        let file = std::fs::File::open(path).map_err(io)?;
-        let mut bytes = Vec::new();
-        file.take(Self::MAX_BYTES + 1)
-            .read_to_end(&mut bytes)
-            .map_err(io)?;
-        if bytes.len() as u64 > Self::MAX_BYTES {
-            return Err(ConfigError::TooLarge {
-                file: label,
+        let bytes = input::read_bounded(path, Self::MAX_BYTES).map_err(|e| match e {
+            input::InputError::Io { file, source } => ConfigError::Io { file, source },
+            input::InputError::TooLarge { file, .. } => ConfigError::TooLarge {
+                file,
                 limit: Self::MAX_BYTES,
-            });
-        }
+            },
+            e => ConfigError::Input(e),
+        })?;
         let text = String::from_utf8(bytes).map_err(|e| ConfigError::Syntax {
             file: label.clone(),
             message: format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),

@@ -256,7 +256,17 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
     let waypoints_for_summary = waypoints.as_ref().map(|(p, w)| (p.clone(), w.len()));
 
     // Both output files are created before anything runs: an unwritable path is a
-    // start-up error, and the two may not be one file.
+    // start-up error, and the two may not be one file. A FIFO, a socket or a directory
+    // is refused at once (the open would block past every signal but SIGKILL).
+    for (flag, out) in [
+        ("--record", &cli.record),
+        ("--summary-json", &cli.summary_json),
+    ] {
+        if let Some(out) = out {
+            config::input::refuse_as_output(out)
+                .map_err(|e| AppError::Startup(format!("{flag} {e}")))?;
+        }
+    }
     let summary_file = match &cli.summary_json {
         Some(path) => Some(std::fs::File::create(path).map_err(|e| {
             AppError::Startup(format!(
@@ -866,23 +876,9 @@ fn read_trajectory(
     path: &std::path::Path,
     preset: &Preset,
 ) -> Result<Vec<controller::plan::Waypoint>, AppError> {
-    use std::io::Read as _;
-    const MAX: u64 = 32 << 20;
     let label = path.display().to_string();
-    let file = std::fs::File::open(path)
-        .map_err(|e| AppError::Startup(format!("--trajectory {label}: cannot open: {e}")))?;
-    let mut bytes = Vec::new();
-    file.take(MAX + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| AppError::Startup(format!("--trajectory {label}: cannot read: {e}")))?;
-    if bytes.len() as u64 > MAX {
-        return Err(AppError::Startup(format!(
-            "--trajectory {label}: larger than {} MiB",
-            MAX >> 20
-        )));
-    }
-    let text = String::from_utf8(bytes)
-        .map_err(|_| AppError::Startup(format!("--trajectory {label}: not UTF-8 text")))?;
+    let text = config::input::read_text(path, config::input::MAX_TRAJECTORY_BYTES)
+        .map_err(|e| AppError::Startup(format!("--trajectory {e}")))?;
     let names: Vec<&str> = (0..preset.axes())
         .map(|i| preset.drive.axis[i].name())
         .collect();

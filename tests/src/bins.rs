@@ -79,6 +79,35 @@ pub fn run_ok(cmd: &mut Command) -> Output {
     out
 }
 
+/// Runs `cmd` (stdin and stdout closed) and returns its exit code and plain stderr;
+/// panics, after a SIGKILL, if it has not ended within `secs` seconds (a process that
+/// hangs, not a timing assertion).
+pub fn output_within(cmd: &mut Command, secs: u64) -> (Option<i32>, String) {
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    let end = Instant::now() + Duration::from_secs(secs);
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        if Instant::now() >= end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{cmd:?}: still running after {secs} s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    if let Some(mut e) = child.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut err);
+    }
+    (status.code(), plain(&err))
+}
+
 /// A running process whose stderr is read line by line; killed if dropped running.
 #[derive(Debug)]
 pub struct Running {

@@ -768,7 +768,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
             let joints = controller_joints(&config)?;
             let names: Vec<&str> = joints.iter().map(String::as_str).collect();
             let label = file.display().to_string();
-            let text = std::fs::read_to_string(file).map_err(|e| format!("{label}: {e}"))?;
+            let text = config::input::read_text(file, config::input::MAX_TRAJECTORY_BYTES)
+                .map_err(|e| e.to_string())?;
             let waypoints = controller::plan::parse_csv(&label, &text, &names).map_err(|e| e.0)?;
             if waypoints.len() > GoalRequest::MAX_WAYPOINTS {
                 return Err(format!(

@@ -41,11 +41,21 @@ fn f(v: &serde_json::Value, what: &str) -> Result<f64, String> {
 
 pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, String> {
     let label = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|e| format!("{label}: {e}"))?;
+    let bytes =
+        config::input::read_bounded(path, config::input::MAX_BYTES).map_err(|e| e.to_string())?;
     let mut preset_text = None;
+    // A recording cut short (the controller killed, the disk full) ends in a record cut
+    // in two: it is replayed up to its last whole chunk, and the output says so.
+    let mut cut: Option<String> = None;
     for record in mcap::read::LinearReader::new(&bytes).map_err(|e| format!("{label}: {e}"))? {
-        if let mcap::records::Record::Attachment { header, data, .. } =
-            record.map_err(|e| format!("{label}: {e}"))?
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                cut = Some(e.to_string());
+                break;
+            }
+        };
+        if let mcap::records::Record::Attachment { header, data, .. } = record
             && header.name == "preset.toml"
         {
             preset_text = Some(

@@ -55,6 +55,32 @@ pub fn shard(arg: &str) -> Result<(usize, usize), String> {
     Ok((k, n))
 }
 
+/// Points of one sweep (all shards), at most: a grid is built in memory, and a sweep of
+/// 100 000 points runs for days on one machine.
+pub const MAX_POINTS: usize = 100_000;
+
+/// The grid's point count, checked before it is built; a key given twice is refused.
+fn check_grid(axes: &[Axis]) -> Result<usize, String> {
+    for (i, a) in axes.iter().enumerate() {
+        if axes[..i].iter().any(|b| b.key == a.key) {
+            return Err(format!(
+                "--grid {}: the key is given twice: give each key once (its values in one list)",
+                a.key
+            ));
+        }
+    }
+    let sizes: Vec<String> = axes.iter().map(|a| a.values.len().to_string()).collect();
+    axes.iter()
+        .try_fold(1usize, |n, a| n.checked_mul(a.values.len()))
+        .filter(|n| *n <= MAX_POINTS)
+        .ok_or_else(|| {
+            format!(
+                "--grid: {} points: a sweep has at most {MAX_POINTS}",
+                sizes.join(" x ")
+            )
+        })
+}
+
 /// The values of every point, first axis slowest.
 fn points(axes: &[Axis]) -> Vec<Vec<String>> {
     let mut out = vec![Vec::new()];
@@ -100,6 +126,7 @@ fn meta(label: &str, digest: &str, base: &[String], grid: &[Axis], total: usize)
 }
 
 pub fn run(args: &Args) -> Result<u8, String> {
+    check_grid(&args.grid)?;
     let source = args.base.source()?;
     let all = points(&args.grid);
     let (k, n) = args.shard;
@@ -216,7 +243,8 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<u8, String> {
     let mut rows: BTreeMap<usize, Vec<String>> = BTreeMap::new();
     for path in inputs {
         let name = path.display();
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{name}: {e}"))?;
+        let text =
+            config::input::read_text(path, config::input::MAX_BYTES).map_err(|e| e.to_string())?;
         let mut lines = text.lines();
         let first = lines.next().unwrap_or_default();
         let (what, shard) = first
@@ -311,6 +339,34 @@ mod tests {
             assert!(shard(s).unwrap_err().contains("1 <= K <= N"), "{s}");
         }
         assert_eq!(shard("2/5").unwrap(), (2, 5));
+    }
+
+    #[test]
+    fn a_grid_too_large_or_with_a_key_twice_is_refused_before_it_is_built() {
+        let values = (0..1000)
+            .map(|v| v.to_string())
+            .collect::<Vec<_>>()
+            .join(",");
+        let big: Vec<Axis> = ["a", "b", "c"]
+            .iter()
+            .map(|k| axis(&format!("{k}={values}")).unwrap())
+            .collect();
+        let e = check_grid(&big).unwrap_err();
+        assert_eq!(
+            e,
+            "--grid: 1000 x 1000 x 1000 points: a sweep has at most 100000"
+        );
+        assert_eq!(check_grid(&big[..1]), Ok(1000));
+        let twice = [
+            axis("x=1,2").unwrap(),
+            axis("y=1").unwrap(),
+            axis("x=3").unwrap(),
+        ];
+        assert!(
+            check_grid(&twice)
+                .unwrap_err()
+                .starts_with("--grid x: the key is given twice")
+        );
     }
 
     #[test]
