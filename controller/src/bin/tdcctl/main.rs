@@ -719,15 +719,16 @@ fn paced(monitor: &mut StateMonitor, interval: Duration) -> Result<Option<StateS
     }
 }
 
-fn print(s: &StateSample, lost: u64, as_json: bool) {
-    #[allow(clippy::print_stdout)]
-    {
-        if as_json {
-            println!("{}", json(s, lost));
-        } else {
-            println!("{}", line(s, lost));
-        }
-    }
+/// Prints one sample; an error when stdout is closed (`tdcctl watch | head -1`).
+fn print(s: &StateSample, lost: u64, as_json: bool) -> std::io::Result<()> {
+    use std::io::Write as _;
+    let text = if as_json {
+        json(s, lost).to_string()
+    } else {
+        line(s, lost)
+    };
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{text}").and_then(|()| out.flush())
 }
 
 fn run(cli: &Cli) -> Result<u8, String> {
@@ -1061,7 +1062,10 @@ fn run(cli: &Cli) -> Result<u8, String> {
                     Some(s) => {
                         any = true;
                         last_seen = Instant::now();
-                        print(&s, monitor.lost(), cli.json);
+                        if print(&s, monitor.lost(), cli.json).is_err() {
+                            // The reader has gone (a closed pipe): a quiet end.
+                            return Ok(0);
+                        }
                         printed += 1;
                         if *count > 0 && printed >= *count {
                             return Ok(0);

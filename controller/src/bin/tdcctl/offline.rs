@@ -110,15 +110,55 @@ impl Progress {
     }
 }
 
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Takes Ctrl-C and SIGTERM from here on (also where the shell that started the tool
+/// ignored them): the first one sets a flag that [`interrupted`] reads; the tool stops
+/// between runs, with its outputs whole.
+pub fn watch_interrupt() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ =
+            ctrlc::set_handler(|| INTERRUPTED.store(true, std::sync::atomic::Ordering::Relaxed));
+    });
+}
+
+/// Whether Ctrl-C (or SIGTERM) has come since [`watch_interrupt`].
+pub fn interrupted() -> bool {
+    INTERRUPTED.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Ends the tool on an interrupt: says what was kept, exits 130 (as a shell reports a
+/// command ended by SIGINT).
+pub fn exit_interrupted(what: &str, kept: &str) -> ! {
+    eprintln!("{what}: interrupted (Ctrl-C or SIGTERM): {kept}");
+    std::process::exit(130)
+}
+
 /// Runs `work` on every item on `jobs` threads, in any order, and returns the results
-/// in the items' order; `progress` counts them as they finish.
+/// in the items' order; `progress` counts them as they finish. On an interrupt, no
+/// further item starts; `interrupted` gets what has finished, and the tool ends.
 pub fn parallel<T: Sync, R: Send>(
     items: &[T],
     jobs: usize,
     progress: &mut Progress,
     work: impl Fn(&T) -> R + Sync,
 ) -> Vec<R> {
+    parallel_or(items, jobs, progress, work, |_| {
+        exit_interrupted("stopped", "nothing written")
+    })
+}
+
+/// [`parallel`], with what to do with the results so far on an interrupt.
+pub fn parallel_or<T: Sync, R: Send>(
+    items: &[T],
+    jobs: usize,
+    progress: &mut Progress,
+    work: impl Fn(&T) -> R + Sync,
+    on_interrupt: impl FnOnce(Vec<Option<R>>) -> std::convert::Infallible,
+) -> Vec<R> {
     use std::sync::atomic::{AtomicUsize, Ordering};
+    watch_interrupt();
     let next = AtomicUsize::new(0);
     let (tx, rx) = std::sync::mpsc::channel();
     let mut out: Vec<Option<R>> = (0..items.len()).map(|_| None).collect();
@@ -129,7 +169,7 @@ pub fn parallel<T: Sync, R: Send>(
             scope.spawn(move || {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= items.len() {
+                    if i >= items.len() || interrupted() {
                         break;
                     }
                     if tx.send((i, work(&items[i]))).is_err() {
@@ -139,9 +179,22 @@ pub fn parallel<T: Sync, R: Send>(
             });
         }
         drop(tx);
-        for (i, r) in rx {
-            out[i] = Some(r);
-            progress.tick(1);
+        let mut on_interrupt = Some(on_interrupt);
+        loop {
+            match rx.recv_timeout(Duration::from_millis(50)) {
+                Ok((i, r)) => {
+                    out[i] = Some(r);
+                    progress.tick(1);
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            }
+            if interrupted()
+                && let Some(f) = on_interrupt.take()
+            {
+                // The runs under way are not waited for: the tool ends here.
+                match f(std::mem::take(&mut out)) {}
+            }
         }
     });
     out.into_iter()

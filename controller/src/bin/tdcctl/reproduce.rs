@@ -112,6 +112,7 @@ fn segment(run: &Run) -> usize {
 }
 
 pub fn run(out: &Path, jobs: Option<usize>) -> Result<u8, String> {
+    offline::watch_interrupt();
     std::fs::create_dir_all(out)
         .map_err(|e| format!("--out {}: cannot create the folder: {e}", out.display()))?;
     let mut presets = Vec::new();

@@ -568,7 +568,8 @@ fn run_preset(
     let mut sim_s = 0.0;
     let mut segment = 0usize;
     let result = (|| -> Result<(), String> {
-        while sim_s < args.duration_s {
+        // Ctrl-C or SIGTERM (to this process or its group): the run ends here.
+        while sim_s < args.duration_s && !crate::offline::interrupted() {
             // The parameters: the laws in turn, a gain, now and then a bad value.
             let law = laws[segment % laws.len()];
             let set = |assignment: &str| -> Result<ParamResponse, String> {
@@ -721,7 +722,11 @@ fn run_preset(
     stop.store(true, Ordering::Relaxed);
     let _ = reader.join();
     r.wall_s = began.elapsed().as_secs_f64();
-    if let Err(e) = result {
+    // Interrupted, a goal under way may end with its controller (Ctrl-C reached it
+    // too): not a failure.
+    if let Err(e) = result
+        && !crate::offline::interrupted()
+    {
         r.failures.push(e);
     }
     match exit.and_then(|s| s.code()) {
@@ -967,7 +972,13 @@ fn markdown(args: &Args, reports: &[PresetReport], files: &[String], wall_s: f64
         "Seed {}, {} faults per preset, {wall_s:.0} s of wall time. Result: **{}**.\n",
         args.seed,
         args.faults,
-        if failures == 0 {
+        if crate::offline::interrupted() {
+            let ran: f64 = reports.iter().map(|r| r.simulated_s).sum();
+            format!(
+                "INTERRUPTED (Ctrl-C or SIGTERM) after {ran:.0} of {:.0} simulated s, {failures} failed checks in what ran",
+                args.duration_s * args.presets.len() as f64
+            )
+        } else if failures == 0 {
             "PASS".to_owned()
         } else {
             format!("FAIL ({failures})")
@@ -1070,13 +1081,18 @@ pub fn run(args: &Args) -> Result<u8, String> {
         ));
     }
     std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    crate::offline::watch_interrupt();
     let began = Instant::now();
     let mut progress = Progress::new(args.duration_s * args.presets.len() as f64, args.every_s);
     let mut reports = Vec::new();
     for (k, name) in args.presets.iter().enumerate() {
         let r = run_preset(args, name, k, &mut progress, args.duration_s * k as f64)?;
         reports.push(r);
+        if crate::offline::interrupted() {
+            break;
+        }
     }
+    let interrupted = crate::offline::interrupted();
     progress.finish();
     let wall_s = began.elapsed().as_secs_f64();
     let bin_s = args.duration_s * 1.05 / BINS as f64;
@@ -1084,7 +1100,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
     let json = serde_json::json!({
         "presets": args.presets, "simulated_s_per_preset": args.duration_s, "seed": args.seed,
         "faults_per_preset": args.faults, "wall_s": wall_s,
-        "reaction_cycles": REACTION_CYCLES, "runs": reports,
+        "reaction_cycles": REACTION_CYCLES, "runs": reports, "interrupted": interrupted,
     });
     let write = |file: &str, text: String| {
         let p = args.out.join(file);
@@ -1115,7 +1131,13 @@ pub fn run(args: &Args) -> Result<u8, String> {
         );
     }
     eprintln!("report: {}", args.out.join("report.md").display());
-    if failures.is_empty() {
+    if interrupted {
+        eprintln!("INTERRUPTED (Ctrl-C or SIGTERM): the report covers what ran");
+        for f in &failures {
+            eprintln!("failed before the interrupt: {f}");
+        }
+        Ok(130)
+    } else if failures.is_empty() {
         eprintln!("OK: every check held");
         Ok(0)
     } else {

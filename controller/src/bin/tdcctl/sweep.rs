@@ -167,14 +167,6 @@ pub fn run(args: &Args) -> Result<u8, String> {
             )
         })?;
     }
-    let mut progress = Progress::new(&format!("sweep {k}/{n}"), presets.len() as u64);
-    let runs = offline::parallel(
-        &presets,
-        offline::jobs(args.jobs),
-        &mut progress,
-        |(_, p)| lab::simulate(p),
-    );
-    progress.finish();
     let mut text = meta(
         &source.label,
         &digest,
@@ -187,9 +179,54 @@ pub fn run(args: &Args) -> Result<u8, String> {
         let _ = write!(text, ",{}", a.key);
     }
     let _ = writeln!(text, ",{COLUMNS}");
+    let mut progress = Progress::new(&format!("sweep {k}/{n}"), presets.len() as u64);
+    let runs = offline::parallel_or(
+        &presets,
+        offline::jobs(args.jobs),
+        &mut progress,
+        |(_, p)| lab::simulate(p),
+        |so_far| {
+            // The points finished so far, a valid CSV (sweep-merge names the rest).
+            let done = so_far.iter().filter(|r| matches!(r, Some(Ok(_)))).count();
+            let finished = presets
+                .iter()
+                .zip(so_far)
+                .filter_map(|(p, r)| Some((p, r?.ok()?)));
+            let kept = match rows(&mut text, finished, &all).and_then(|_| write(&args.out, &text)) {
+                Ok(()) => format!(
+                    "{done} of {} points written to {}",
+                    presets.len(),
+                    args.out.display()
+                ),
+                Err(e) => e,
+            };
+            offline::exit_interrupted(&format!("sweep {k}/{n}"), &kept)
+        },
+    );
+    progress.finish();
+    let runs: Vec<_> = runs
+        .into_iter()
+        .map(|r| r.map_err(|e| e.to_string()))
+        .collect::<Result<_, _>>()?;
+    let failed = rows(&mut text, presets.iter().zip(runs), &all)?;
+    write(&args.out, &text)?;
+    eprintln!(
+        "sweep {k}/{n}: {} of {} points, {failed} ended early, in {}",
+        presets.len(),
+        all.len(),
+        args.out.display()
+    );
+    Ok(0)
+}
+
+/// The rows of the finished points; how many ended early.
+fn rows<'a>(
+    text: &mut String,
+    finished: impl Iterator<Item = (&'a (usize, config::Preset), lab::Run)>,
+    all: &[Vec<String>],
+) -> Result<usize, String> {
     let mut failed = 0;
-    for ((i, preset), run) in presets.iter().zip(runs) {
-        let run = run.map_err(|e| e.to_string())?;
+    for ((i, preset), run) in finished {
         let ending = match &run.failure {
             None => "completed".to_owned(),
             Some(f) => {
@@ -215,14 +252,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
             );
         }
     }
-    write(&args.out, &text)?;
-    eprintln!(
-        "sweep {k}/{n}: {} of {} points, {failed} ended early, in {}",
-        presets.len(),
-        all.len(),
-        args.out.display()
-    );
-    Ok(0)
+    Ok(failed)
 }
 
 /// Writes through a temporary file and a rename: a reader never sees half a file.

@@ -87,6 +87,9 @@ impl Tuner<'_> {
         let mut all = self.base.clone();
         all.extend(sets(law, joints));
         let preset = lab::load(self.source, &all).map_err(|e| e.to_string())?;
+        if offline::interrupted() {
+            offline::exit_interrupted("tune", "nothing written");
+        }
         self.progress.tick(1);
         lab::simulate(&preset).map_err(|e| e.to_string())
     }
@@ -170,6 +173,7 @@ fn gains_of(run: &Run) -> Vec<Gains> {
 }
 
 pub fn run(args: &Args) -> Result<u8, String> {
+    offline::watch_interrupt();
     if !(args.noise_max.is_finite() && args.noise_max > 0.0) {
         return Err(format!(
             "--noise-max {}: must be a positive number of increments",
