@@ -307,6 +307,11 @@ mod failures {
                 assert_eq!(f.len(), width, "{mode}: row {} cut: {row}", i + 1);
                 assert_eq!(f[0].parse::<usize>().ok(), Some(i + 1), "{mode}: in order");
             }
+            // The summary counts the whole rows on the disk, not those handed to the
+            // writer.
+            let last_whole = text.ends_with('\n');
+            let on_disk = whole.len() as u64 + u64::from(last_whole);
+            assert_eq!(json["recording"]["rows"], on_disk, "{mode}");
             let cycles = json["cycles"].as_u64().expect("cycles");
             let bound = match mode {
                 "realtime" => whole.len() as u64 + 1000,
@@ -318,6 +323,36 @@ mod failures {
                 whole.len()
             );
         }
+    }
+
+    #[test]
+    fn a_recording_to_dev_null_is_a_complete_run_and_one_to_a_fifo_is_refused_at_once() {
+        let summary = dir().join("null.json");
+        let out = bins::controller()
+            .args(["--duration-s", "1", "--record", "/dev/null"])
+            .arg("--summary-json")
+            .arg(&summary)
+            .output()
+            .expect("controller");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert_eq!(out.status.code(), Some(0), "{err}");
+        assert_eq!(tdc_tests::summary_json(&summary)["ending"], "completed");
+        // A FIFO nobody reads: refused at once (the open would block past SIGTERM).
+        let fifo = dir().join("record.fifo");
+        let _ = std::fs::remove_file(&fifo);
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+        assert!(made.expect("mkfifo").success());
+        for flag in ["--record", "--summary-json", "--config"] {
+            let mut cmd = bins::controller();
+            cmd.arg(flag).arg(&fifo);
+            let (code, err) = tdc_tests::bins::output_within(&mut cmd, 20);
+            assert_eq!(code, Some(1), "{flag}: {err}");
+            assert!(
+                err.contains(&format!("{}: a FIFO, not a regular file", fifo.display())),
+                "{flag}: {err}"
+            );
+        }
+        std::fs::remove_file(&fifo).expect("rm fifo");
     }
 
     #[test]

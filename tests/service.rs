@@ -1178,6 +1178,33 @@ fn a_replay_of_a_served_recording_gives_its_commands_bit_for_bit_and_a_retune_di
     let (code, said) = replay(&["--set", "controller.joint.1.k_ge_per_s=-3"]);
     assert_ne!(code, Some(0));
     assert!(said.contains("k_ge_per_s") && said.contains("-3"), "{said}");
+    // Cut as a crash cuts it (mid-chunk, no summary, no end magic): replayed to its last
+    // whole chunk, bit for bit, and the output says so.
+    let bytes = std::fs::read(&record).expect("recording");
+    let cut_file = tmp("replay-cut.mcap");
+    std::fs::write(&cut_file, &bytes[..bytes.len() * 3 / 5 + 7]).expect("cut copy");
+    let out = bins::tdcctl()
+        .arg("replay")
+        .arg(&cut_file)
+        .output()
+        .expect("tdcctl replay");
+    let said =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{said}");
+    assert!(
+        said.contains("replayed up to its last whole chunk"),
+        "{said}"
+    );
+    let line = said
+        .lines()
+        .find(|l| l.contains("commands identical"))
+        .expect("line");
+    let n: Vec<u64> = line
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    assert!(n[1] > 0 && n[1] < cycles, "{said}");
+    assert_eq!(n[0], n[1], "{said}");
 }
 
 /// Part `part` of `parts` of goal `goal`: the waist to `to` and back to 0 over the

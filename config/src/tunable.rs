@@ -169,6 +169,10 @@ impl Tunable {
             ] | ["controller", "joint", _, _]
         );
         if !online {
+            // A key the schema does not know is refused as unknown (as `--set` is).
+            let mut with = self.overrides.clone();
+            with.push(arg.to_owned());
+            crate::load(&self.source, &with)?;
             return Err(err(format!(
                 "`{}` cannot change while the controller runs (the drive agreed it at the \
                  handshake, or it shapes the run): restart with --set; online: {ONLINE_KEYS}",
@@ -249,6 +253,12 @@ mod tests {
                 .contains("cannot change while the controller runs"),
             "{e}"
         );
+        // A key that does not exist is named as unknown, not as fixed while running.
+        for key in ["controller.nope", "drive.nope", "nope"] {
+            let e = t.set(&format!("{key}=1")).unwrap_err().to_string();
+            assert!(!e.contains("cannot change while"), "{e}");
+            assert!(e.contains("nope"), "{e}");
+        }
         let d0 = t.digest();
         let mbar = t.preset().controller.joint[1].mbar;
         t.set("controller.joint[1].mbar=0.5").unwrap();

@@ -744,6 +744,7 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 let pushed = sink.pushed();
                 drop(sink);
                 let path = recorder.path().display().to_string();
+                let recorder_path = &recorder.path().to_owned();
                 let (rows, error) = match recorder.finish() {
                     Ok(report) => (report.rows, None),
                     Err(e) => {
@@ -767,7 +768,12 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
                 }
                 summary.recording = Some(RecordingSummary {
                     path,
-                    rows: if error.is_some() { pushed } else { rows },
+                    rows: match error {
+                        // What the disk took, not what the writer was given.
+                        Some(_) => controller::recorder::whole_rows_on_disk(recorder_path)
+                            .unwrap_or(pushed),
+                        None => rows,
+                    },
                     lost,
                     error,
                 });

@@ -147,13 +147,13 @@ impl Plan {
             let bad = |what: &str, i: usize, v: f64| {
                 Refused(format!(
                     "waypoint {k} (t_s = {}): {what} of axis {i} is {v}: must be finite",
-                    w.t_s
+                    Compact(w.t_s)
                 ))
             };
             if !(w.t_s.is_finite() && w.t_s <= MAX_T_S) {
                 return Err(Refused(format!(
                     "waypoint {k}: t_s = {}: must be a finite time up to {MAX_T_S} s",
-                    w.t_s
+                    Compact(w.t_s)
                 )));
             }
             if k + 1 == waypoints.len() {
@@ -190,15 +190,17 @@ impl Plan {
                         "waypoint 0 at t_s = 0 puts axis {i} at {}, but it is at {}: \
                          start the trajectory where the axis is, or give the first \
                          waypoint a later time",
-                        w.pos[i], start.pos[i]
+                        Compact(w.pos[i]),
+                        Compact(start.pos[i])
                     )));
                 }
                 continue;
             }
             if w.t_s <= prev {
                 return Err(Refused(format!(
-                    "waypoint {k}: t_s = {} does not come after {prev}: times must increase",
-                    w.t_s
+                    "waypoint {k}: t_s = {} does not come after {}: times must increase",
+                    Compact(w.t_s),
+                    Compact(prev)
                 )));
             }
             pts.push(*w);
@@ -375,7 +377,8 @@ impl Plan {
                 let name = names.get(i).copied().unwrap_or("?");
                 let fail = |what: &str, value: f64, bound: &str| {
                     Err(Refused(format!(
-                        "at t_s = {t:.3}, {name} (axis {i}): {what} {value} {bound}"
+                        "at t_s = {t:.3}, {name} (axis {i}): {what} {} {bound}",
+                        Compact(value)
                     )))
                 };
                 if p.min(rest) < e.position_min {
@@ -412,6 +415,30 @@ impl Plan {
     }
 }
 
+/// A number as a reason shows it: as Rust prints it between 1e-4 and 1e9, else in
+/// exponent form with at most 7 digits (1e308 is `1e308`, not 309 digits that would
+/// push the limit off a goal's 200-byte reason).
+#[derive(Debug, Clone, Copy)]
+pub struct Compact(pub f64);
+
+impl std::fmt::Display for Compact {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let v = self.0;
+        if v == 0.0 || !v.is_finite() || (1e-4..1e9).contains(&v.abs()) {
+            write!(f, "{v}")
+        } else {
+            let short = format!("{v:.6e}");
+            // 1.500000e12 → 1.5e12
+            match short.split_once('e') {
+                Some((m, e)) if m.contains('.') => {
+                    write!(f, "{}e{e}", m.trim_end_matches('0').trim_end_matches('.'))
+                }
+                _ => f.write_str(&short),
+            }
+        }
+    }
+}
+
 /// Reads a trajectory CSV: a header `t_s,<axis name>,…` (positions, SI), optionally
 /// `<axis name>_vel` and `<axis name>_acc` columns (all axes or none of each), one
 /// waypoint per line. Errors name the file, the line and the column.
@@ -428,6 +455,17 @@ pub fn parse_csv(file: &str, text: &str, axis_names: &[&str]) -> Result<Vec<Wayp
     })?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
     let find = |name: &str| cols.iter().position(|c| *c == name);
+    if let Some((i, c)) = cols
+        .iter()
+        .enumerate()
+        .find(|(i, c)| cols[..*i].contains(c))
+    {
+        return Err(Refused(format!(
+            "{file}: line 1: column {c:?} twice (columns {} and {}): give each once",
+            cols.iter().position(|x| x == c).unwrap_or(0) + 1,
+            i + 1
+        )));
+    }
     if find("t_s") != Some(0) {
         return Err(Refused(format!(
             "{file}: line 1: the first column must be t_s, not {:?}",
@@ -662,6 +700,30 @@ mod tests {
     }
 
     #[test]
+    fn a_huge_value_is_shown_compactly_so_the_reason_keeps_its_limit() {
+        assert_eq!(Compact(1e308).to_string(), "1e308");
+        assert_eq!(Compact(-1.5e12).to_string(), "-1.5e12");
+        assert_eq!(Compact(0.25).to_string(), "0.25");
+        assert_eq!(Compact(1.234_567_89e-7).to_string(), "1.234568e-7");
+        // A target 1e250 away: the reference passes 1e241 in the first period.
+        let start = Reference::default();
+        let w = Waypoint {
+            t_s: 1.0,
+            pos: [1e250; MAX_AXES],
+            vel: None,
+            acc: None,
+        };
+        let mut env = [AxisEnvelope::OPEN; MAX_AXES];
+        env[0].position_max = 3.0;
+        let e = Plan::new(&start, &[w], 1)
+            .unwrap()
+            .check(&env, 1e-3, &["a"])
+            .unwrap_err();
+        assert!(e.0.len() < hal::message::REASON_BYTES, "{e}");
+        assert!(e.0.ends_with("is above position_max = 3"), "{e}");
+    }
+
+    #[test]
     fn a_csv_reads_positions_and_optional_derivatives_and_names_bad_cells() {
         let w = parse_csv("f.csv", "t_s,a,b\n0.5,0.1,0.2\n1.0,0.0,0.0\n", &["a", "b"]).unwrap();
         assert_eq!(w.len(), 2);
@@ -676,6 +738,11 @@ mod tests {
             ("t_s,a\n1,x\n", "line 2, column a: \"x\" is not a number"),
             ("t_s,a\n1\n", "line 2: 1 fields, the header has 2"),
             ("t_s,a\n", "no waypoint"),
+            ("t_s,a,a\n1,2,3\n", "column \"a\" twice (columns 2 and 3)"),
+            (
+                "t_s,a,t_s\n1,2,3\n",
+                "column \"t_s\" twice (columns 1 and 3)",
+            ),
         ] {
             let e = parse_csv("f.csv", text, &["a"]).unwrap_err();
             assert!(e.0.contains(needle), "{text:?}: {e}");

@@ -420,7 +420,7 @@ impl RowWriter for Csv {
     fn finish(self: Box<Self>) -> std::io::Result<()> {
         let mut out = self.out;
         out.flush()?;
-        out.into_inner().map_err(|e| e.into_error())?.sync_all()
+        sync(out.into_inner().map_err(|e| e.into_error())?)
     }
 }
 
@@ -740,7 +740,44 @@ impl RowWriter for Mcap {
         writer.finish().map_err(mcap_err)?;
         let mut out = writer.into_inner();
         out.flush()?;
-        out.into_inner().map_err(|e| e.into_error())?.sync_all()
+        sync(out.into_inner().map_err(|e| e.into_error())?)
+    }
+}
+
+/// The whole rows a CSV recording has on its disk (a row cut where the disk filled is
+/// not one); `None` for MCAP. For the summary of a recording that failed: the rows
+/// handed to the writer are more than the disk took.
+pub fn whole_rows_on_disk(path: &Path) -> Option<u64> {
+    use std::io::BufRead as _;
+    if Format::of(path) != Format::Csv {
+        return None;
+    }
+    // A regular file only (not /dev/full, which reads as endless zeros).
+    let (file, _) = config::input::open_regular(path, u64::MAX).ok()?;
+    let mut reader = std::io::BufReader::new(file);
+    let (mut rows, mut line, mut first) = (0u64, Vec::new(), true);
+    loop {
+        line.clear();
+        match reader.read_until(b'\n', &mut line) {
+            Ok(0) => return Some(rows),
+            Ok(_) if line.ends_with(b"\n") => {
+                if !first && !line.starts_with(b"#") {
+                    rows += 1;
+                }
+                first = false;
+            }
+            Ok(_) => return Some(rows),
+            Err(_) => return None,
+        }
+    }
+}
+
+/// Syncs a finished recording to its disk; a file that cannot be synced because it is
+/// no disk's (`/dev/null`, a character device: EINVAL) has nothing to sync.
+fn sync(file: File) -> std::io::Result<()> {
+    match file.sync_all() {
+        Err(e) if e.raw_os_error() == Some(libc::EINVAL) => Ok(()),
+        r => r,
     }
 }
 

@@ -84,7 +84,13 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
     // (rows before it, its cycle, the assignment)
     let mut sets: Vec<(usize, u64, String)> = Vec::new();
     for msg in mcap::MessageStream::new(&bytes).map_err(|e| format!("{label}: {e}"))? {
-        let msg = msg.map_err(|e| format!("{label}: {e}"))?;
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                cut.get_or_insert(e.to_string());
+                break;
+            }
+        };
         let v: serde_json::Value = serde_json::from_slice(&msg.data)
             .map_err(|e| format!("{label}: {} message: {e}", msg.channel.topic))?;
         match msg.channel.topic.as_str() {
@@ -132,7 +138,8 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
         }
     }
     if rows.is_empty() {
-        return Err(format!("{label}: no /tdc/cycle messages"));
+        let why = cut.map_or_else(String::new, |e| format!(" (the file is cut short: {e})"));
+        return Err(format!("{label}: no /tdc/cycle messages{why}"));
     }
     let limit = std::array::from_fn(|i| preset.drive.axis[i].command_limit);
     let mut law = TdcLaw::new(&preset.controller, axes, limit);
@@ -234,6 +241,9 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
             tunable.get("controller.law").unwrap_or_default(),
             overrides.len()
         );
+        if let Some(e) = &cut {
+            println!("{label}: cut short ({e}): replayed up to its last whole chunk");
+        }
         println!(
             "positions decoded from the raw counts agree with the recorded ones on {agreeing} of {decoded} cycles"
         );
