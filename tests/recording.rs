@@ -329,7 +329,7 @@ mod failures {
     fn a_recording_to_dev_null_is_a_complete_run_and_one_to_a_fifo_is_refused_at_once() {
         let summary = dir().join("null.json");
         let out = bins::controller()
-            .args(["--duration-s", "1", "--record", "/dev/null"])
+            .args(["--duration-s", "2", "--record", "/dev/null"])
             .arg("--summary-json")
             .arg(&summary)
             .output()

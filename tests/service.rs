@@ -1285,6 +1285,8 @@ fn a_trajectory_in_parts_runs_only_whole_and_a_late_twice_or_stray_part_aborts_i
         .expect("its end");
     assert_eq!(done.result_name(), "succeeded", "{}", done.reason());
     assert!(done.cycle - accepted.cycle >= 1990, "{accepted:?} {done:?}");
+    // The client's node and its ports, gone before the check that nothing is left.
+    drop(pending);
     drop(client);
     let rows = s.finish(0);
     let before: Vec<f64> = rows

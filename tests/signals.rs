@@ -166,49 +166,22 @@ fn tdcctl_watch_into_a_closed_pipe_ends_quietly_with_exit_0() {
         .args(["--set", "runtime.watchdog_ms=2000"]);
     let mut ctl = Running::spawn(&mut ctl);
     ctl.wait_for_line("serving: holding position", Duration::from_secs(60));
-    // `tdcctl watch | head -1`: the reader leaves after one line.
-    let out = Command::new("sh")
+    // `tdcctl watch | head -1`: the reader leaves after one line; watch's own status.
+    let out = Command::new("bash")
         .arg("-c")
-        .arg("\"$0\" --service-prefix \"$1\" watch | head -1")
+        .arg("\"$0\" --service-prefix \"$1\" watch | head -1; echo \"watch exit ${PIPESTATUS[0]}\"")
         .arg(bins::bin("tdcctl"))
         .arg(&prefix)
         .stdin(Stdio::null())
         .output()
-        .expect("sh");
+        .expect("bash");
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.starts_with("cycle "), "{text}");
     let err = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 2, "{text}{err}");
+    assert!(lines[0].starts_with("cycle "), "{text}");
+    assert_eq!(lines[1], "watch exit 0", "{err}");
     assert!(!err.contains("panicked"), "{err}");
-    // Its own exit status, through a named pipe's reader that leaves.
-    let pipe = tmp("watch.fifo");
-    let _ = std::fs::remove_file(&pipe);
-    assert!(
-        Command::new("mkfifo")
-            .arg(&pipe)
-            .status()
-            .expect("mkfifo")
-            .success()
-    );
-    let watch = Command::new("sh")
-        .arg("-c")
-        .arg("exec \"$0\" --service-prefix \"$1\" watch > \"$2\"")
-        .arg(bins::bin("tdcctl"))
-        .arg(&prefix)
-        .arg(&pipe)
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("watch");
-    let first = Command::new("head")
-        .arg("-1")
-        .arg(&pipe)
-        .output()
-        .expect("head");
-    assert!(String::from_utf8_lossy(&first.stdout).starts_with("cycle "));
-    let o = watch.wait_with_output().expect("watch ends");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(0), "{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    std::fs::remove_file(&pipe).expect("rm fifo");
     ctl.signal(bins::SIGINT);
     let (status, _, log) = ctl.finish();
     assert_eq!(status.code(), Some(130), "{log}");
