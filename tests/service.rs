@@ -1308,3 +1308,32 @@ fn a_trajectory_in_parts_runs_only_whole_and_a_late_twice_or_stray_part_aborts_i
         .fold(0.0, f64::max);
     assert!((peak - 0.02).abs() < 1e-3, "goal 6 ran whole: peak {peak}");
 }
+
+#[test]
+fn with_every_monitor_place_held_status_move_and_trajectory_still_work() {
+    // Eight idle watchers hold every monitor place of the state stream.
+    let s = serve("monitors-held", "faraman-at2", &[]);
+    let config = IpcConfig::new(&s.prefix);
+    let held: Vec<StateMonitor> = (0..MAX_MONITORS)
+        .map(|_| StateMonitor::open(&config).expect("a monitor"))
+        .collect();
+    assert!(StateMonitor::open(&config).is_err(), "every place is held");
+    let (code, out, err) = s.tdcctl(&["status"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(out.contains("every state monitor place is held"), "{out}");
+    let to = "0.01,0.7853981633974483,3.141592653589793";
+    let (code, out, err) = s.tdcctl(&["move", "--to", to, "--duration-s", "0.5"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert_eq!(result(&out).0, "succeeded", "{out}");
+    let file = tmp("monitors-held.csv");
+    std::fs::write(
+        &file,
+        "t_s,waist,shoulder,elbow\n0.5,0,0.7853981633974483,3.141592653589793\n",
+    )
+    .expect("file");
+    let (code, out, err) = s.tdcctl(&["trajectory", file.to_str().expect("path")]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert_eq!(result(&out).0, "succeeded", "{out}");
+    drop(held);
+    s.finish_text();
+}

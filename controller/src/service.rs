@@ -167,6 +167,9 @@ fn status_json(
         "drive": serving.drive,
         "uptime_s": serving.started.elapsed().as_secs_f64(),
         "goals_open": goals.len(),
+        // The joints a goal gives, in order: a client learns them here without a
+        // monitor of the state stream (whose places a watcher may hold).
+        "joints": (0..p.axes()).map(|i| p.drive.axis[i].name()).collect::<Vec<_>>(),
     });
     match latest {
         Some(l) => {

@@ -324,6 +324,18 @@ fn print_param(r: &ParamResponse, as_json: bool) -> u8 {
 /// The controller's joint names, from one sample of its state stream (the monitor is
 /// closed again at once: it holds one of the stream's places).
 fn controller_joints(config: &IpcConfig) -> Result<Vec<String>, String> {
+    // From the parameter service first: no monitor place taken (eight idle watchers
+    // may hold them all).
+    if let Some((joints, state)) = served_joints(config) {
+        if matches!(state.as_str(), "faulted" | "disabled") {
+            return Err(format!(
+                "the controller on service prefix {} runs no session (a fault ended it: \
+                 see `tdcctl status`, then `tdcctl reset` and `tdcctl enable`)",
+                config.service_prefix
+            ));
+        }
+        return Ok(joints);
+    }
     let mut monitor = StateMonitor::open(config).map_err(|e| e.to_string())?;
     let s = monitor
         .latest(Duration::from_secs(2))
@@ -349,6 +361,20 @@ fn controller_joints(config: &IpcConfig) -> Result<Vec<String>, String> {
         .iter()
         .map(|j| fixed_str(&j.name).to_owned())
         .collect())
+}
+
+/// The joints of a serving controller and its state, from its `status` answer (`None`:
+/// none serves, or one too old to say).
+fn served_joints(config: &IpcConfig) -> Option<(Vec<String>, String)> {
+    let r = param(config, ParamRequest::STATUS, "").ok()?;
+    let v: serde_json::Value = serde_json::from_str(r.text()).ok()?;
+    let joints: Vec<String> = v["joints"]
+        .as_array()?
+        .iter()
+        .map(|j| j.as_str().map(str::to_owned))
+        .collect::<Option<_>>()?;
+    let state = v["state"].as_str().unwrap_or("").to_owned();
+    (!joints.is_empty()).then_some((joints, state))
 }
 
 /// Exit codes of a goal's end.
@@ -972,11 +998,16 @@ fn run(cli: &Cli) -> Result<u8, String> {
             if !(timeout_s.is_finite() && *timeout_s > 0.0 && *timeout_s <= 3600.0) {
                 return Err(format!("--timeout-s {timeout_s}: must be in (0, 3600]"));
             }
-            let mut monitor = StateMonitor::open(&config).map_err(|e| e.to_string())?;
-            match monitor
-                .latest(Duration::from_secs_f64(*timeout_s))
-                .map_err(|e| e.to_string())?
-            {
+            // Every monitor place held (idle watchers): a serving controller still
+            // answers its status on the parameter service.
+            let sample = match StateMonitor::open(&config) {
+                Ok(mut monitor) => monitor
+                    .latest(Duration::from_secs_f64(*timeout_s))
+                    .map_err(|e| e.to_string())?,
+                Err(e) if served_joints(&config).is_none() => return Err(e.to_string()),
+                Err(_) => None,
+            };
+            match sample {
                 Some(s) => {
                     // A serving controller adds its preset, digest, uptime and faults.
                     let served = param(&config, ParamRequest::STATUS, "")
@@ -1025,9 +1056,14 @@ fn run(cli: &Cli) -> Result<u8, String> {
                         } else {
                             let v: serde_json::Value =
                                 serde_json::from_str(r.text()).unwrap_or_default();
+                            let state = v["state"].as_str().unwrap_or("?");
+                            let how = if matches!(state, "faulted" | "disabled") {
+                                "no session runs"
+                            } else {
+                                "every state monitor place is held"
+                            };
                             println!(
-                                "{} (no session runs) at cycle {}: {}",
-                                v["state"].as_str().unwrap_or("?"),
+                                "{state} ({how}) at cycle {}: {}",
                                 v["cycle"],
                                 v["latched"].as_str().unwrap_or("")
                             );
