@@ -27,6 +27,7 @@ pub mod envelope;
 pub mod lab;
 pub mod law;
 pub mod operator;
+pub mod parts;
 pub mod plan;
 pub mod progress;
 pub mod recorder;

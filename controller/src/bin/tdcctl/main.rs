@@ -324,6 +324,18 @@ fn print_param(r: &ParamResponse, as_json: bool) -> u8 {
 /// The controller's joint names, from one sample of its state stream (the monitor is
 /// closed again at once: it holds one of the stream's places).
 fn controller_joints(config: &IpcConfig) -> Result<Vec<String>, String> {
+    // From the parameter service first: no monitor place taken (eight idle watchers
+    // may hold them all).
+    if let Some((joints, state)) = served_joints(config) {
+        if matches!(state.as_str(), "faulted" | "disabled") {
+            return Err(format!(
+                "the controller on service prefix {} runs no session (a fault ended it: \
+                 see `tdcctl status`, then `tdcctl reset` and `tdcctl enable`)",
+                config.service_prefix
+            ));
+        }
+        return Ok(joints);
+    }
     let mut monitor = StateMonitor::open(config).map_err(|e| e.to_string())?;
     let s = monitor
         .latest(Duration::from_secs(2))
@@ -349,6 +361,20 @@ fn controller_joints(config: &IpcConfig) -> Result<Vec<String>, String> {
         .iter()
         .map(|j| fixed_str(&j.name).to_owned())
         .collect())
+}
+
+/// The joints of a serving controller and its state, from its `status` answer (`None`:
+/// none serves, or one too old to say).
+fn served_joints(config: &IpcConfig) -> Option<(Vec<String>, String)> {
+    let r = param(config, ParamRequest::STATUS, "").ok()?;
+    let v: serde_json::Value = serde_json::from_str(r.text()).ok()?;
+    let joints: Vec<String> = v["joints"]
+        .as_array()?
+        .iter()
+        .map(|j| j.as_str().map(str::to_owned))
+        .collect::<Option<_>>()?;
+    let state = v["state"].as_str().unwrap_or("").to_owned();
+    (!joints.is_empty()).then_some((joints, state))
 }
 
 /// Exit codes of a goal's end.
@@ -719,15 +745,16 @@ fn paced(monitor: &mut StateMonitor, interval: Duration) -> Result<Option<StateS
     }
 }
 
-fn print(s: &StateSample, lost: u64, as_json: bool) {
-    #[allow(clippy::print_stdout)]
-    {
-        if as_json {
-            println!("{}", json(s, lost));
-        } else {
-            println!("{}", line(s, lost));
-        }
-    }
+/// Prints one sample; an error when stdout is closed (`tdcctl watch | head -1`).
+fn print(s: &StateSample, lost: u64, as_json: bool) -> std::io::Result<()> {
+    use std::io::Write as _;
+    let text = if as_json {
+        json(s, lost).to_string()
+    } else {
+        line(s, lost)
+    };
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{text}").and_then(|()| out.flush())
 }
 
 fn run(cli: &Cli) -> Result<u8, String> {
@@ -768,7 +795,8 @@ fn run(cli: &Cli) -> Result<u8, String> {
             let joints = controller_joints(&config)?;
             let names: Vec<&str> = joints.iter().map(String::as_str).collect();
             let label = file.display().to_string();
-            let text = std::fs::read_to_string(file).map_err(|e| format!("{label}: {e}"))?;
+            let text = config::input::read_text(file, config::input::MAX_TRAJECTORY_BYTES)
+                .map_err(|e| e.to_string())?;
             let waypoints = controller::plan::parse_csv(&label, &text, &names).map_err(|e| e.0)?;
             if waypoints.len() > GoalRequest::MAX_WAYPOINTS {
                 return Err(format!(
@@ -782,7 +810,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
             for (k, chunk) in chunks.iter().enumerate() {
                 let mut request = GoalRequest::new(GoalRequest::FOLLOW, goal_id, names.len());
                 request.count = chunk.len() as u32;
-                request.more = u32::from(k + 1 < chunks.len());
+                (request.part, request.parts) = (k as u32, chunks.len() as u32);
                 for (w, from) in request.waypoints.iter_mut().zip(chunk.iter()) {
                     w.t_s = from.t_s;
                     w.pos = from.pos;
@@ -795,10 +823,10 @@ fn run(cli: &Cli) -> Result<u8, String> {
                         w.has |= 2;
                     }
                 }
-                if request.more == 0 {
+                if k + 1 == chunks.len() {
                     return send_goal_with(&client, &config, &request, *no_wait, cli.json);
                 }
-                // A part: answered at once, `part` or `refused`.
+                // A part: answered at once, `part`, `refused` or `aborted`.
                 let pending = client.send(&request).map_err(|e| e.to_string())?;
                 let r = pending
                     .next(Duration::from_secs(5))
@@ -970,11 +998,16 @@ fn run(cli: &Cli) -> Result<u8, String> {
             if !(timeout_s.is_finite() && *timeout_s > 0.0 && *timeout_s <= 3600.0) {
                 return Err(format!("--timeout-s {timeout_s}: must be in (0, 3600]"));
             }
-            let mut monitor = StateMonitor::open(&config).map_err(|e| e.to_string())?;
-            match monitor
-                .latest(Duration::from_secs_f64(*timeout_s))
-                .map_err(|e| e.to_string())?
-            {
+            // Every monitor place held (idle watchers): a serving controller still
+            // answers its status on the parameter service.
+            let sample = match StateMonitor::open(&config) {
+                Ok(mut monitor) => monitor
+                    .latest(Duration::from_secs_f64(*timeout_s))
+                    .map_err(|e| e.to_string())?,
+                Err(e) if served_joints(&config).is_none() => return Err(e.to_string()),
+                Err(_) => None,
+            };
+            match sample {
                 Some(s) => {
                     // A serving controller adds its preset, digest, uptime and faults.
                     let served = param(&config, ParamRequest::STATUS, "")
@@ -1023,9 +1056,14 @@ fn run(cli: &Cli) -> Result<u8, String> {
                         } else {
                             let v: serde_json::Value =
                                 serde_json::from_str(r.text()).unwrap_or_default();
+                            let state = v["state"].as_str().unwrap_or("?");
+                            let how = if matches!(state, "faulted" | "disabled") {
+                                "no session runs"
+                            } else {
+                                "every state monitor place is held"
+                            };
                             println!(
-                                "{} (no session runs) at cycle {}: {}",
-                                v["state"].as_str().unwrap_or("?"),
+                                "{state} ({how}) at cycle {}: {}",
                                 v["cycle"],
                                 v["latched"].as_str().unwrap_or("")
                             );
@@ -1060,7 +1098,10 @@ fn run(cli: &Cli) -> Result<u8, String> {
                     Some(s) => {
                         any = true;
                         last_seen = Instant::now();
-                        print(&s, monitor.lost(), cli.json);
+                        if print(&s, monitor.lost(), cli.json).is_err() {
+                            // The reader has gone (a closed pipe): a quiet end.
+                            return Ok(0);
+                        }
                         printed += 1;
                         if *count > 0 && printed >= *count {
                             return Ok(0);

@@ -41,11 +41,21 @@ fn f(v: &serde_json::Value, what: &str) -> Result<f64, String> {
 
 pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, String> {
     let label = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|e| format!("{label}: {e}"))?;
+    let bytes =
+        config::input::read_bounded(path, config::input::MAX_BYTES).map_err(|e| e.to_string())?;
     let mut preset_text = None;
+    // A recording cut short (the controller killed, the disk full) ends in a record cut
+    // in two: it is replayed up to its last whole chunk, and the output says so.
+    let mut cut: Option<String> = None;
     for record in mcap::read::LinearReader::new(&bytes).map_err(|e| format!("{label}: {e}"))? {
-        if let mcap::records::Record::Attachment { header, data, .. } =
-            record.map_err(|e| format!("{label}: {e}"))?
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                cut = Some(e.to_string());
+                break;
+            }
+        };
+        if let mcap::records::Record::Attachment { header, data, .. } = record
             && header.name == "preset.toml"
         {
             preset_text = Some(
@@ -74,7 +84,13 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
     // (rows before it, its cycle, the assignment)
     let mut sets: Vec<(usize, u64, String)> = Vec::new();
     for msg in mcap::MessageStream::new(&bytes).map_err(|e| format!("{label}: {e}"))? {
-        let msg = msg.map_err(|e| format!("{label}: {e}"))?;
+        let msg = match msg {
+            Ok(m) => m,
+            Err(e) => {
+                cut.get_or_insert(e.to_string());
+                break;
+            }
+        };
         let v: serde_json::Value = serde_json::from_slice(&msg.data)
             .map_err(|e| format!("{label}: {} message: {e}", msg.channel.topic))?;
         match msg.channel.topic.as_str() {
@@ -122,7 +138,8 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
         }
     }
     if rows.is_empty() {
-        return Err(format!("{label}: no /tdc/cycle messages"));
+        let why = cut.map_or_else(String::new, |e| format!(" (the file is cut short: {e})"));
+        return Err(format!("{label}: no /tdc/cycle messages{why}"));
     }
     let limit = std::array::from_fn(|i| preset.drive.axis[i].command_limit);
     let mut law = TdcLaw::new(&preset.controller, axes, limit);
@@ -224,6 +241,9 @@ pub fn run(path: &Path, overrides: &[String], out: Option<&Path>) -> Result<u8, 
             tunable.get("controller.law").unwrap_or_default(),
             overrides.len()
         );
+        if let Some(e) = &cut {
+            println!("{label}: cut short ({e}): replayed up to its last whole chunk");
+        }
         println!(
             "positions decoded from the raw counts agree with the recorded ones on {agreeing} of {decoded} cycles"
         );
