@@ -137,11 +137,11 @@ fn a_serving_loop_taking_goals_allocates_nothing() {
             }
             if (1501..1890).contains(&k) {
                 // A setpoint every period, the waist creeping on at 1 mrad/s.
-                let mut sp = hal::Setpoint {
+                let mut sp = api::Setpoint {
                     seq: k - 1500,
                     goal: 44,
                     axes: 3,
-                    ..hal::Setpoint::default()
+                    ..api::Setpoint::default()
                 };
                 sp.pos[..3].copy_from_slice(&[
                     -0.01 + 1e-6 * (k - 1500) as f64,
@@ -257,7 +257,7 @@ fn publishing_the_state_stream_allocates_nothing_on_the_loop() {
     let prefix = tdc_tests::rig::unique_prefix("alloc-stream");
     let config = hal::ipc::IpcConfig::new(&prefix);
     let mut stream = controller::stream::StateStream::open(&config, &["joint1"]).expect("stream");
-    let mut monitor = hal::ipc::stream::StateMonitor::open(&config).expect("monitor");
+    let mut monitor = api::ipc::stream::StateMonitor::open(&config).expect("monitor");
     let mut record = controller::CycleRecord::default();
     // With the live figures' observer in front, as the controller binary runs it.
     let progress = controller::progress::Progress::default();

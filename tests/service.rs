@@ -6,8 +6,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use api::ipc::stream::{MAX_MONITORS, StateMonitor};
 use hal::ipc::IpcConfig;
-use hal::ipc::stream::{MAX_MONITORS, StateMonitor};
 use tdc_tests::bins::{self, Running};
 use tdc_tests::rig::{shm_files, unique_prefix};
 

@@ -255,14 +255,14 @@ fn streaming() -> controller::Controller<hal::InProcess<plant_sim::SimPlant>> {
     ctl
 }
 
-fn setpoint_at(ctl: &controller::Controller<hal::InProcess<plant_sim::SimPlant>>) -> hal::Setpoint {
+fn setpoint_at(ctl: &controller::Controller<hal::InProcess<plant_sim::SimPlant>>) -> api::Setpoint {
     let r = ctl.last_reference();
-    hal::Setpoint {
+    api::Setpoint {
         seq: 1,
         goal: 7,
         axes: 3,
         pos: r.pos,
-        ..hal::Setpoint::default()
+        ..api::Setpoint::default()
     }
 }
 
@@ -283,7 +283,7 @@ fn a_setpoint_is_the_next_reference_and_a_bad_one_aborts_the_stream_into_a_contr
         (
             "a jump",
             0,
-            (|s: &mut hal::Setpoint| s.pos[0] += 0.01) as fn(&mut hal::Setpoint),
+            (|s: &mut api::Setpoint| s.pos[0] += 0.01) as fn(&mut api::Setpoint),
         ),
         ("too fast", 1, |s| s.vel[1] = 10.0),
         ("a velocity step", 0, |s| s.vel[0] = 0.01),

@@ -10,7 +10,7 @@ service prefix ``P`` (see docs/service.md):
   of ``GoalResponse`` on the same request (``accepted`` or ``refused``, then
   ``succeeded``, ``aborted`` or ``preempted``).
 
-This module mirrors the wire types of ``hal/src/message.rs`` with ``ctypes`` and wraps
+This module mirrors the wire types of ``api/src/message.rs`` with ``ctypes`` and wraps
 the two services in a small :class:`TdcClient`. Run as a script it is an example::
 
     python tdc_client.py --service-prefix P [--watch-s 1.0] \\
@@ -57,7 +57,7 @@ import time
 from typing import Any, Dict, List, Optional, Sequence
 
 # --------------------------------------------------------------------------------------
-# Wire types: a field-for-field copy of hal/src/message.rs (all `#[repr(C)]`).
+# Wire types: a field-for-field copy of api/src/message.rs (all `#[repr(C)]`).
 # --------------------------------------------------------------------------------------
 
 MAX_AXES = 6
@@ -253,7 +253,7 @@ _EXIT_OF = {GoalResponse.SUCCEEDED: EXIT_SUCCEEDED, GoalResponse.STOPPED: EXIT_S
             GoalResponse.REFUSED: EXIT_REFUSED, GoalResponse.ABORTED: EXIT_ABORTED,
             GoalResponse.PREEMPTED: EXIT_PREEMPTED}
 
-# The Rust side's settings (hal/src/ipc/stream.rs, hal/src/ipc/command.rs).
+# The Rust side's settings (api/src/ipc/stream.rs, api/src/ipc/command.rs).
 STATE_SETTINGS = {"max_publishers": 1, "max_subscribers": 8, "history_size": 0,
                   "subscriber_max_buffer_size": 256, "has_safe_overflow": True}
 COMMAND_MAX_SERVERS = 1

@@ -226,7 +226,7 @@ pub struct CommandPort {
     note: Option<Note>,
     /// Setpoints from the setpoint thread, and whether the loop streams (the thread
     /// polls fast only then).
-    setpoints: rtrb::Consumer<hal::Setpoint>,
+    setpoints: rtrb::Consumer<api::Setpoint>,
     streaming: Arc<AtomicBool>,
     /// The client's goal id of the stream running.
     stream_goal: Option<u64>,
@@ -256,7 +256,7 @@ pub struct CommandThreadEnd {
     /// The loop after its latest cycle (the reference starts the next plan).
     pub reference: rtrb::Consumer<LoopStatus>,
     /// Setpoints for the loop (the setpoint thread's end), and whether it streams.
-    pub setpoints: rtrb::Producer<hal::Setpoint>,
+    pub setpoints: rtrb::Producer<api::Setpoint>,
     pub streaming: Arc<AtomicBool>,
 }
 

@@ -770,7 +770,7 @@ impl<B: DriveBackend> Controller<B> {
     /// `velocity_max` over the periods since the last setpoint of where the stream's
     /// reference is. A bad one aborts the stream: a controlled stop, then hold.
     /// Allocation-free.
-    pub fn setpoint(&mut self, sp: &hal::Setpoint) -> Result<(), Trip> {
+    pub fn setpoint(&mut self, sp: &api::Setpoint) -> Result<(), Trip> {
         let Some(stream) = self.stream.filter(|_| self.streaming()) else {
             return Ok(());
         };

@@ -44,7 +44,7 @@ pub enum Entry {
 }
 
 /// Bytes of a [`Note`]'s text.
-pub const NOTE_BYTES: usize = 2 * hal::message::ARG_BYTES + 32;
+pub const NOTE_BYTES: usize = 2 * api::message::ARG_BYTES + 32;
 
 /// A parameter set online, where it took effect: `key=value (was old)`.
 #[derive(Debug, Clone, Copy)]

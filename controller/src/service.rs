@@ -1,5 +1,5 @@
 //! The serving controller's command thread: takes goals from the command service and
-//! parameter requests from the parameter service (`hal::ipc::command`), builds and
+//! parameter requests from the parameter service (`api::ipc::command`), builds and
 //! checks each plan and each parameter set off the loop, hands them to the loop through
 //! the [`crate::command`] queues, and answers each client with what became of its
 //! request. Never on the loop's thread; the loop never waits on it.
@@ -10,11 +10,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use api::ipc::Services as _;
+use api::ipc::command::{ActiveGoal, CommandServer, ParamServer, respond};
+use api::{GoalRequest, GoalResponse, ParamRequest, ParamResponse};
 use config::AxisEnvelope;
 use config::tunable::Tunable;
-use hal::ipc::command::{ActiveGoal, CommandServer, ParamServer, respond};
+use hal::MAX_AXES;
 use hal::ipc::{IpcConfig, IpcError};
-use hal::{GoalRequest, GoalResponse, MAX_AXES, ParamRequest, ParamResponse};
 
 use crate::command::{Command, CommandThreadEnd, Event, LoopStatus};
 use crate::plan::{Plan, Waypoint};
@@ -81,12 +83,12 @@ const SETPOINT_IDLE: Duration = Duration::from_millis(5);
 /// The setpoint thread: hands every setpoint that comes to the loop's queue.
 fn setpoint_thread(
     config: IpcConfig,
-    mut queue: rtrb::Producer<hal::Setpoint>,
+    mut queue: rtrb::Producer<api::Setpoint>,
     streaming: Arc<AtomicBool>,
     quit: Arc<AtomicBool>,
     opened: std::sync::mpsc::Sender<Result<(), IpcError>>,
 ) {
-    let subscriber = match hal::ipc::setpoint::SetpointSubscriber::open(&config) {
+    let subscriber = match api::ipc::setpoint::SetpointSubscriber::open(&config) {
         Ok(s) => {
             let _ = opened.send(Ok(()));
             s
@@ -219,7 +221,7 @@ struct Worker {
     /// (client, goal) → the parts of a trajectory so far.
     parts: HashMap<(String, u64), Parts>,
     /// id → (a set, reset or enable awaiting the loop, the text of its answer)
-    sets: HashMap<u64, (hal::ipc::command::Active<ParamRequest>, String)>,
+    sets: HashMap<u64, (api::ipc::command::Active<ParamRequest>, String)>,
     latest: Option<LoopStatus>,
 }
 
@@ -270,7 +272,7 @@ impl Worker {
                         continue;
                     }
                     if request.payload().more == 1 {
-                        if self.parts.len() >= 4 * hal::ipc::command::MAX_CLIENTS {
+                        if self.parts.len() >= 4 * api::ipc::command::MAX_CLIENTS {
                             refuse("too many trajectories arriving in parts at once");
                             continue;
                         }

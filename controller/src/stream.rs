@@ -1,6 +1,6 @@
 //! The state stream's controller end: every cycle's record as a
-//! [`hal::StateSample`] on `P/controller/state`, for up to
-//! [`hal::ipc::stream::MAX_MONITORS`] monitors.
+//! [`api::StateSample`] on `P/controller/state`, for up to
+//! [`api::ipc::stream::MAX_MONITORS`] monitors.
 //!
 //! The loop only copies the sample into a bounded lock-free queue (`rtrb`); a publisher
 //! thread, not real-time, sends it. iceoryx2's send loans a block per sample and, when
@@ -13,10 +13,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use hal::ipc::stream::StatePublisher;
+use api::ipc::Services as _;
+use api::ipc::stream::StatePublisher;
+use api::message::NAME_BYTES;
+use api::{JointState, StateSample};
+use hal::MAX_AXES;
 use hal::ipc::{IpcConfig, IpcError};
-use hal::message::{NAME_BYTES, fixed_bytes};
-use hal::{JointState, MAX_AXES, StateSample};
+use hal::message::fixed_bytes;
 
 use crate::cycle::CycleRecord;
 use crate::runtime::Observer;

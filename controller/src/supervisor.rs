@@ -40,7 +40,7 @@ pub enum State {
 }
 
 impl State {
-    /// The state's number on the state stream (`hal::StateSample::state`).
+    /// The state's number on the state stream (`api::StateSample::state`).
     pub const fn code(self) -> u32 {
         match self {
             Self::Disabled => 0,
@@ -444,7 +444,7 @@ mod tests {
             State::Stopping,
             State::Faulted,
         ] {
-            assert_eq!(hal::StateSample::STATE_NAMES[s.code() as usize], s.name());
+            assert_eq!(api::StateSample::STATE_NAMES[s.code() as usize], s.name());
         }
     }
 

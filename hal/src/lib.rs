@@ -46,8 +46,7 @@ pub use encoder::{EncoderDecoder, EncoderSpec};
 pub use in_process::InProcess;
 pub use message::{
     AxisConfig, CommandMode, DeviceErrorKind, DriveCommand, DriveConfig, DriveFeedback, Faults,
-    GoalRequest, GoalResponse, Identity, JointState, MAX_AXES, NO_GRID_PHASE, ParamRequest,
-    ParamResponse, SessionReply, SessionRequest, Setpoint, StateSample, Status, WireWaypoint,
+    Identity, MAX_AXES, NO_GRID_PHASE, SessionReply, SessionRequest, Status,
 };
 pub use mock::{MockDrive, MockSettings};
 pub use server::{DriveEvent, DriveServer, State};

@@ -18,10 +18,12 @@ use iceoryx2::port::server::Server;
 use iceoryx2::prelude::{PortFactory as _, ServiceName, ZeroCopySend};
 use iceoryx2::service::port_factory::request_response::PortFactory;
 
-use super::endpoint::{Domain, Service, side_node};
-use super::{IpcConfig, IpcError};
-use crate::backend::{ErrorKind, HalError};
+use hal::ipc::endpoint::{Domain, Service, side_node};
+use hal::ipc::{IpcConfig, IpcError};
+
+use super::Services as _;
 use crate::message::{GoalRequest, GoalResponse, ParamRequest, ParamResponse};
+use hal::{ErrorKind, HalError};
 
 /// Clients that may command one controller at once (per service).
 pub const MAX_CLIENTS: usize = 4;

@@ -13,10 +13,12 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
-use super::endpoint::{Service, SideTopic, side_topic};
-use super::{IpcConfig, IpcError};
-use crate::backend::{ErrorKind, HalError};
+use hal::ipc::endpoint::{Service, SideTopic, side_topic};
+use hal::ipc::{IpcConfig, IpcError};
+
+use super::Services as _;
 use crate::message::Setpoint;
+use hal::{ErrorKind, HalError};
 
 /// Setpoints the subscriber may fall behind before it loses the oldest.
 const BUFFER: usize = 16;

@@ -1,5 +1,9 @@
 //! One end's ports: the per-cycle pair, the session pair, one notifier and one
 //! listener, and the services and node behind them. Shared by both ends.
+//!
+//! Public for the services that sit beside the drive's under the same prefix (the
+//! `api` crate's `P/controller/*` ports): [`side_node`], [`side_topic`] and the
+//! [`Domain`] that removes the prefix's node counter when its last node goes.
 
 use core::fmt::Debug;
 use std::time::Instant;
@@ -19,7 +23,7 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use super::{IpcConfig, IpcError};
 use crate::backend::{ErrorKind, HalError};
 
-pub(super) type Service = ipc::Service;
+pub type Service = ipc::Service;
 
 /// Shortest wait handed to the listener; less is polled.
 const SHORTEST_BLOCK: std::time::Duration = std::time::Duration::from_micros(50);
@@ -94,7 +98,7 @@ where
 /// The iceoryx2 domain of one prefix. iceoryx2 keeps a small persistent segment per
 /// domain (a node counter for its ids) that no node removes; the last end to leave
 /// the domain removes it, so that a stopped pair leaves nothing in `/dev/shm`.
-pub(super) struct Domain {
+pub struct Domain {
     pub config: Config,
 }
 
@@ -102,10 +106,7 @@ pub(super) struct Domain {
 /// state stream, the goal service): the prefix checked, the files checked, signal
 /// handling left to the process. Keep the node before the domain in the owner (the
 /// domain must drop last).
-pub(super) fn side_node(
-    config: &IpcConfig,
-    node_name: &str,
-) -> Result<(Node<Service>, Domain), IpcError> {
+pub fn side_node(config: &IpcConfig, node_name: &str) -> Result<(Node<Service>, Domain), IpcError> {
     config.validate()?;
     config.check_files()?;
     let domain = Domain {
@@ -128,7 +129,7 @@ pub(super) fn side_node(
 
 /// A side publish-subscribe service (the state stream, the setpoints) with its port,
 /// on a node of its own: port, service, node and domain, dropped in this order.
-pub(super) struct SideTopic<T: Debug + ZeroCopySend + 'static, P> {
+pub struct SideTopic<T: Debug + ZeroCopySend + 'static, P> {
     pub port: P,
     pub _service: publish_subscribe::PortFactory<Service, T, ()>,
     _node: Node<Service>,
@@ -139,7 +140,7 @@ pub(super) struct SideTopic<T: Debug + ZeroCopySend + 'static, P> {
 /// subscribers, no history, a buffer of `buffer` per subscriber whose oldest sample is
 /// overwritten (the publisher never waits), one borrowed sample at a time; a service
 /// made by someone else with other settings is refused. `make` creates the port.
-pub(super) fn side_topic<T: Debug + ZeroCopySend + 'static, P>(
+pub fn side_topic<T: Debug + ZeroCopySend + 'static, P>(
     config: &IpcConfig,
     name: String,
     node_name: &str,
@@ -194,6 +195,22 @@ pub(super) fn side_topic<T: Debug + ZeroCopySend + 'static, P>(
         _node: node,
         _domain: domain,
     })
+}
+
+impl Debug for Domain {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Domain")
+            .field("prefix", &self.config.global.prefix)
+            .finish()
+    }
+}
+
+impl<T: Debug + ZeroCopySend + 'static, P> Debug for SideTopic<T, P> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SideTopic")
+            .field("service", &self._service.name())
+            .finish_non_exhaustive()
+    }
 }
 
 impl Drop for Domain {

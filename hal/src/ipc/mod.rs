@@ -44,6 +44,10 @@
 //!   (real-time set-up, e-stop, lifecycle log), which `plant-sim` and `ecat-drive`
 //!   share.
 //!
+//! The controller's own services under the same prefix (`P/controller/*`: its state
+//! stream, goals, parameters, setpoints) are the `api` crate's, built on
+//! [`endpoint`]'s side services.
+//!
 //! The emergency stop is the event service `P/estop`: any process of the same user may
 //! notify it ([`estop::raise`]); each end watches it on a thread of its own
 //! ([`estop::EstopWatcher`]) that raises a flag its loop reads every cycle.
@@ -52,14 +56,11 @@
 //! SIGINT/SIGTERM (with `ctrlc`) and shuts down by dropping the ends, which removes
 //! every file it created.
 
-pub mod command;
 mod controller_end;
 mod device_end;
-mod endpoint;
+pub mod endpoint;
 pub mod estop;
 pub mod process;
-pub mod setpoint;
-pub mod stream;
 
 use std::time::Duration;
 
@@ -108,26 +109,6 @@ impl IpcConfig {
     /// `"<prefix>/drive/session/reply"`.
     pub fn session_reply_service(&self) -> String {
         format!("{}/drive/session/reply", self.service_prefix)
-    }
-
-    /// `"<prefix>/controller/state"`: the controller's state stream (publish-subscribe).
-    pub fn state_service(&self) -> String {
-        format!("{}/controller/state", self.service_prefix)
-    }
-
-    /// `"<prefix>/controller/command"`: goals for the controller (request-response).
-    pub fn command_service_name(&self) -> String {
-        format!("{}/controller/command", self.service_prefix)
-    }
-
-    /// `"<prefix>/controller/param"`: parameters and status (request-response).
-    pub fn param_service(&self) -> String {
-        format!("{}/controller/param", self.service_prefix)
-    }
-
-    /// `"<prefix>/controller/setpoint"`: streamed setpoints (publish-subscribe).
-    pub fn setpoint_service(&self) -> String {
-        format!("{}/controller/setpoint", self.service_prefix)
     }
 
     /// `"<prefix>/estop"`: the emergency stop (an event service).

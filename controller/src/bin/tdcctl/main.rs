@@ -30,12 +30,13 @@ mod tune;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use api::client::{self, param};
+use api::ipc::command::CommandClient;
+use api::ipc::stream::StateMonitor;
+use api::{GoalRequest, GoalResponse, ParamRequest, ParamResponse, StateSample};
 use clap::{Parser, Subcommand};
 use hal::ipc::IpcConfig;
-use hal::ipc::command::{CommandClient, ParamClient};
-use hal::ipc::stream::StateMonitor;
 use hal::message::fixed_str;
-use hal::{GoalRequest, GoalResponse, ParamRequest, ParamResponse, StateSample};
 
 #[derive(Debug, Parser)]
 #[command(version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("TDC_COMMIT"), ")"), about = "Command-line client of a running TDC controller")]
@@ -257,47 +258,6 @@ enum Command {
     },
 }
 
-/// One request to the parameter service and its answer (within 5 s).
-fn param(config: &IpcConfig, op: u32, arg: &str) -> Result<ParamResponse, String> {
-    let client = ParamClient::open(config).map_err(|e| e.to_string())?;
-    if !client.server_present() {
-        return Err(format!(
-            "no controller serves parameters on service prefix {} (is it running with --serve?)",
-            config.service_prefix
-        ));
-    }
-    ask(&client, op, arg)
-}
-
-/// One request on an open parameter client, and its answer: within 5 s, an enable
-/// within 60 (it waits for the drive's handshake, up to its start-up timeout).
-fn ask(client: &ParamClient, op: u32, arg: &str) -> Result<ParamResponse, String> {
-    let wait = if op == ParamRequest::ENABLE {
-        Duration::from_secs(60)
-    } else {
-        Duration::from_secs(5)
-    };
-    if arg.len() > hal::message::ARG_BYTES {
-        return Err(format!(
-            "{arg:?}: {} bytes, at most {}",
-            arg.len(),
-            hal::message::ARG_BYTES
-        ));
-    }
-    let pending = client
-        .send(&ParamRequest::new(op, u64::from(std::process::id()), arg))
-        .map_err(|e| e.to_string())?;
-    pending
-        .next(wait)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| {
-            format!(
-                "the controller did not answer {arg:?} within {} s (is it running?)",
-                wait.as_secs()
-            )
-        })
-}
-
 /// Prints a parameter answer; 0 if taken, 1 if refused.
 fn print_param(r: &ParamResponse, as_json: bool) -> u8 {
     let ok = r.result == ParamResponse::OK;
@@ -319,36 +279,6 @@ fn print_param(r: &ParamResponse, as_json: bool) -> u8 {
         }
         1
     }
-}
-
-/// The controller's joint names, from one sample of its state stream (the monitor is
-/// closed again at once: it holds one of the stream's places).
-fn controller_joints(config: &IpcConfig) -> Result<Vec<String>, String> {
-    let mut monitor = StateMonitor::open(config).map_err(|e| e.to_string())?;
-    let s = monitor
-        .latest(Duration::from_secs(2))
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| {
-            let serving = ParamClient::open(config)
-                .ok()
-                .is_some_and(|c| c.server_present());
-            if serving {
-                format!(
-                    "the controller on service prefix {} runs no session (a fault ended it: \
-                     see `tdcctl status`, then `tdcctl reset` and `tdcctl enable`)",
-                    config.service_prefix
-                )
-            } else {
-                format!(
-                    "no controller publishes its state on service prefix {}",
-                    config.service_prefix
-                )
-            }
-        })?;
-    Ok(s.joint[..(s.axes as usize).min(hal::MAX_AXES)]
-        .iter()
-        .map(|j| fixed_str(&j.name).to_owned())
-        .collect())
 }
 
 /// Exit codes of a goal's end.
@@ -394,38 +324,8 @@ fn send_goal_with(
     no_wait: bool,
     as_json: bool,
 ) -> Result<u8, String> {
-    if !client.server_present() {
-        return Err(format!(
-            "no controller serves goals on service prefix {} (is it running with --serve?)",
-            config.service_prefix
-        ));
-    }
-    let pending = client.send(request).map_err(|e| e.to_string())?;
-    // A live controller answers at once (accepted or refused); one that does not is
-    // gone (a crashed controller's service can still look served).
-    let mut answered = false;
-    let asked = std::time::Instant::now();
-    loop {
-        match pending
-            .next(Duration::from_secs(5))
-            .map_err(|e| e.to_string())?
-        {
-            Some(r) => {
-                answered = true;
-                print_goal(&r, as_json);
-                if r.is_final() || no_wait {
-                    return Ok(exit_code(&r));
-                }
-            }
-            None if !pending.is_connected() => {
-                return Err("the controller ended the goal without a result (it stopped?)".into());
-            }
-            None if !answered && asked.elapsed() >= Duration::from_secs(5) => {
-                return Err("the controller did not answer within 5 s (is it running?)".into());
-            }
-            None => {}
-        }
-    }
+    let r = client::follow(client, config, request, no_wait, |r| print_goal(r, as_json))?;
+    Ok(exit_code(&r))
 }
 
 /// `tdcctl stream`: a STREAM goal, its setpoints at `rate_hz`, then a stop.
@@ -468,7 +368,7 @@ fn stream(
     }
     // Open before the stream begins: its timeout runs from the acceptance.
     let publisher =
-        hal::ipc::setpoint::SetpointPublisher::open(config).map_err(|e| e.to_string())?;
+        api::ipc::setpoint::SetpointPublisher::open(config).map_err(|e| e.to_string())?;
     let pending = client
         .send(&GoalRequest::new(GoalRequest::STREAM, goal, axes))
         .map_err(|e| e.to_string())?;
@@ -494,11 +394,11 @@ fn stream(
         let ds = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / duration_s;
         let dds = 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * tau * tau) / (duration_s * duration_s);
         seq += 1;
-        let mut sp = hal::Setpoint {
+        let mut sp = api::Setpoint {
             seq,
             goal,
             axes: axes as u32,
-            ..hal::Setpoint::default()
+            ..api::Setpoint::default()
         };
         for i in 0..axes {
             let d = to[i] - start[i];
@@ -524,10 +424,10 @@ fn stream(
         let stop = client
             .send(&GoalRequest::new(GoalRequest::STOP, goal, 0))
             .map_err(|e| e.to_string())?;
-        let mut last = hal::Setpoint {
+        let mut last = api::Setpoint {
             goal,
             axes: axes as u32,
-            ..hal::Setpoint::default()
+            ..api::Setpoint::default()
         };
         last.pos[..axes].copy_from_slice(to);
         let until = Instant::now() + Duration::from_secs(5);
@@ -747,7 +647,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
             }
             // One position per joint of the controller it goes to: a joint left out
             // would be sent to 0.
-            let joints = controller_joints(&config)?;
+            let joints = client::joints(&config)?;
             if to.len() != joints.len() {
                 return Err(format!(
                     "--to gives {} positions: the controller on {} has {} joints ({})",
@@ -765,7 +665,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
         }
         Command::Trajectory { file, no_wait } => {
             // The axis names come from the controller's own state stream.
-            let joints = controller_joints(&config)?;
+            let joints = client::joints(&config)?;
             let names: Vec<&str> = joints.iter().map(String::as_str).collect();
             let label = file.display().to_string();
             let text = std::fs::read_to_string(file).map_err(|e| format!("{label}: {e}"))?;
@@ -777,7 +677,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
                     GoalRequest::MAX_WAYPOINTS
                 ));
             }
-            let chunks: Vec<_> = waypoints.chunks(hal::message::GOAL_WAYPOINTS).collect();
+            let chunks: Vec<_> = waypoints.chunks(api::message::GOAL_WAYPOINTS).collect();
             let client = CommandClient::open(&config).map_err(|e| e.to_string())?;
             for (k, chunk) in chunks.iter().enumerate() {
                 let mut request = GoalRequest::new(GoalRequest::FOLLOW, goal_id, names.len());

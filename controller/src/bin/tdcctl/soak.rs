@@ -31,13 +31,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use api::client::ask as param;
+use api::ipc::command::{CommandClient, ParamClient};
+use api::ipc::stream::StateMonitor;
+use api::{GoalRequest, GoalResponse, ParamRequest, ParamResponse};
 use hal::ipc::IpcConfig;
-use hal::ipc::command::{CommandClient, ParamClient};
-use hal::ipc::stream::StateMonitor;
-use hal::{GoalRequest, GoalResponse, ParamRequest, ParamResponse};
 use rand::{Rng as _, SeedableRng as _};
-
-use super::ask as param;
 
 /// How many control periods after its scheduled time an injected fault that ends the
 /// session may take to do so: the reaction is the cycle it is seen (reliability.md's
@@ -163,7 +162,7 @@ fn follow(
     axes: usize,
     waypoints: &[(f64, [f64; hal::MAX_AXES])],
 ) -> Result<GoalResponse, String> {
-    let chunks: Vec<_> = waypoints.chunks(hal::message::GOAL_WAYPOINTS).collect();
+    let chunks: Vec<_> = waypoints.chunks(api::message::GOAL_WAYPOINTS).collect();
     for (k, chunk) in chunks.iter().enumerate() {
         let mut request = GoalRequest::new(GoalRequest::FOLLOW, goal, axes);
         request.count = chunk.len() as u32;
@@ -572,7 +571,7 @@ fn run_preset(
             // The parameters: the laws in turn, a gain, now and then a bad value.
             let law = laws[segment % laws.len()];
             let set = |assignment: &str| -> Result<ParamResponse, String> {
-                param(&params, ParamRequest::SET, assignment)
+                param(&params, ParamRequest::SET, assignment).map_err(String::from)
             };
             let a = set(&format!("controller.law={law}"))?;
             if a.result != ParamResponse::OK {
