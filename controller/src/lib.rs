@@ -1,10 +1,6 @@
 //! # controller: the TDC control service's controller
 //!
 //! - [`law`]: TDC, TDCSA and TDCGE, pure per-step functions;
-//! - `analysis` (feature `app`): spectra, frequency responses, the chattering and noise
-//!   measures;
-//! - `lab` (feature `app`): offline simulated runs for `tdcctl reproduce`, `tune` and
-//!   `sweep`;
 //! - [`trajectory`]: the paper's reference trajectories with exact derivatives;
 //! - [`cycle`]: one control cycle over any [`hal::DriveBackend`];
 //! - [`envelope`]: the motion envelope checked before every send, and the controlled
@@ -18,13 +14,9 @@
 //! backend answers (a linked-in simulator, shared memory to a plant simulator or to
 //! drive I/O) is decided by the binary.
 
-#[cfg(feature = "app")]
-pub mod analysis;
 pub mod command;
 pub mod cycle;
 pub mod envelope;
-#[cfg(feature = "app")]
-pub mod lab;
 pub mod law;
 pub mod plan;
 pub mod progress;
@@ -43,3 +35,7 @@ pub mod trajectory;
 
 pub use cycle::{Controller, CycleRecord, NoClock, RunError};
 pub use law::{Reference, TdcLaw};
+
+/// The commit the workspace was built from (`git rev-parse --short=12 HEAD`, or
+/// `unknown` outside a git checkout), for the reports the lab writes.
+pub const COMMIT: &str = env!("TDC_COMMIT");

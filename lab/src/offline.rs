@@ -42,6 +42,7 @@ pub fn assignment(key: &str, value: &str) -> String {
 }
 
 /// Counts finished items: a bar on a terminal, else a line every `every`.
+#[derive(Debug)]
 pub struct Progress {
     bar: Option<indicatif::ProgressBar>,
     what: String,

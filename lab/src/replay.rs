@@ -17,7 +17,7 @@
 use std::io::Write as _;
 use std::path::Path;
 
-use controller::analysis;
+use crate::analysis;
 use controller::law::{Reference, TdcLaw};
 use hal::MAX_AXES;
 

@@ -4,9 +4,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use controller::analysis;
+use crate::analysis;
+use crate::sim::{self, Run};
 use controller::cycle::display_unit;
-use controller::lab::{self, Run};
 
 use crate::figure::{self, Panel, Series};
 use crate::offline::{self, Progress};
@@ -118,13 +118,13 @@ pub fn run(out: &Path, jobs: Option<usize>) -> Result<u8, String> {
     for c in &CASES {
         let source = config::Source::embedded(c.preset).ok_or("no such preset")?;
         let sets: Vec<String> = c.sets.iter().map(|s| (*s).to_owned()).collect();
-        presets.push(lab::load(&source, &sets).map_err(|e| e.to_string())?);
+        presets.push(sim::load(&source, &sets).map_err(|e| e.to_string())?);
     }
     // TDCGE's trade-off: each preset with its K_GE scaled on every joint.
     let mut tradeoff = Vec::new();
     for name in TRADEOFF_PRESETS {
         let source = config::Source::embedded(name).ok_or("no such preset")?;
-        let base = lab::load(&source, &["controller.law=\"tdcge\"".to_owned()])
+        let base = sim::load(&source, &["controller.law=\"tdcge\"".to_owned()])
             .map_err(|e| e.to_string())?;
         // TDCGE, then TDCGS with M̄ doubled while the joint is stuck (within the
         // stability bound where the plant has one), each over the same K_GE.
@@ -142,19 +142,19 @@ pub fn run(out: &Path, jobs: Option<usize>) -> Result<u8, String> {
                         sets.push(format!("controller.joint.{j}.mbar_stick={stick:?}"));
                     }
                 }
-                tradeoff.push(lab::load(&source, &sets).map_err(|e| e.to_string())?);
+                tradeoff.push(sim::load(&source, &sets).map_err(|e| e.to_string())?);
             }
         }
     }
     let cases = presets.len();
     presets.extend(tradeoff);
     let mut progress = Progress::new("reproduce", presets.len() as u64);
-    let runs = offline::parallel(&presets, offline::jobs(jobs), &mut progress, lab::simulate);
+    let runs = offline::parallel(&presets, offline::jobs(jobs), &mut progress, sim::simulate);
     progress.finish();
     let runs: Vec<Run> = runs
         .into_iter()
         .collect::<Result<_, _>>()
-        .map_err(|e: lab::LabError| e.to_string())?;
+        .map_err(|e: sim::LabError| e.to_string())?;
     let (runs, tradeoff) = runs.split_at(cases);
     for (c, r) in CASES.iter().zip(runs) {
         if let Some(f) = &r.failure {
@@ -171,8 +171,8 @@ pub fn run(out: &Path, jobs: Option<usize>) -> Result<u8, String> {
          Every number below comes from the runs of this report; the paper's columns are its \
          published values. Lockstep, in-process, each preset's full duration, errors from its \
          `evaluate_from_s`. Chattering is the command's total variation per second over the \
-         same window (`controller::analysis::chattering_per_s`).\n",
-        env!("TDC_COMMIT")
+         same window (`lab::analysis::chattering_per_s`).\n",
+        controller::COMMIT
     );
     section_1dof(out, &runs[0..3], &mut md)?;
     section_jtm10(out, &runs[3..6], &mut md)?;

@@ -7,7 +7,7 @@ use hal::InProcess;
 use plant_sim::SimPlant;
 
 use crate::analysis;
-use crate::cycle::{Controller, CycleRecord, NoClock, StartError, TrackingStats};
+use controller::cycle::{Controller, CycleRecord, NoClock, StartError, TrackingStats};
 
 /// Why an offline run or a measurement on it could not be made.
 #[derive(Debug, thiserror::Error)]

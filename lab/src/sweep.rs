@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use controller::lab;
+use crate::sim;
 
 use crate::offline::{self, Base, Progress};
 
@@ -73,6 +73,7 @@ fn points(axes: &[Axis]) -> Vec<Vec<String>> {
     out
 }
 
+#[derive(Debug)]
 pub struct Args {
     pub base: Base,
     pub grid: Vec<Axis>,
@@ -112,7 +113,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
         for (a, v) in args.grid.iter().zip(point) {
             sets.push(offline::assignment(&a.key, v));
         }
-        let preset = lab::load(&source, &sets).map_err(|e| format!("point {i}: {e}"))?;
+        let preset = sim::load(&source, &sets).map_err(|e| format!("point {i}: {e}"))?;
         if i % n == k - 1 {
             presets.push((i, preset));
         }
@@ -145,7 +146,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
         &presets,
         offline::jobs(args.jobs),
         &mut progress,
-        |(_, p)| lab::simulate(p),
+        |(_, p)| sim::simulate(p),
     );
     progress.finish();
     let mut text = meta(

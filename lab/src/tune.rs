@@ -26,12 +26,13 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::sim::{self, Figures, Run};
 use config::Source;
-use controller::lab::{self, Figures, Run};
 
 use crate::figure::{self, Series};
 use crate::offline::{self, Progress};
 
+#[derive(Debug)]
 pub struct Args {
     pub base: offline::Base,
     pub out: std::path::PathBuf,
@@ -86,9 +87,9 @@ impl Tuner<'_> {
     fn run(&mut self, law: &str, joints: &[Gains]) -> Result<Run, String> {
         let mut all = self.base.clone();
         all.extend(sets(law, joints));
-        let preset = lab::load(self.source, &all).map_err(|e| e.to_string())?;
+        let preset = sim::load(self.source, &all).map_err(|e| e.to_string())?;
         self.progress.tick(1);
-        lab::simulate(&preset).map_err(|e| e.to_string())
+        sim::simulate(&preset).map_err(|e| e.to_string())
     }
 
     /// Raises one gain of joint `j` by √2 from `start` while the limits hold; returns
@@ -189,7 +190,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
         return Err(format!("--natural-frequency {w}: must be positive, rad/s"));
     }
     let source = args.base.source()?;
-    let start_preset = lab::load(&source, &args.base.set).map_err(|e| e.to_string())?;
+    let start_preset = sim::load(&source, &args.base.set).map_err(|e| e.to_string())?;
     let c = &start_preset.controller;
     let period = std::f64::consts::TAU / start_preset.trajectory.omega_rad_s;
     if c.duration_s - c.evaluate_from_s < period {
@@ -215,7 +216,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
     };
     // The preset's own gains under TDCGE (TDC's for a preset without K_GE): the first
     // candidate, and the chattering budget.
-    let start = lab::simulate(&start_preset).map_err(|e| e.to_string())?;
+    let start = sim::simulate(&start_preset).map_err(|e| e.to_string())?;
     if let Some(f) = &start.failure {
         return Err(format!(
             "{}: the preset's own run ended early: {f}",
@@ -370,8 +371,8 @@ pub fn run(args: &Args) -> Result<u8, String> {
     )?;
     // The written preset must load as it is; its run is the one the report shows.
     let written = Source::file(&preset_path).map_err(|e| e.to_string())?;
-    let result_run = lab::load(&written, &[])
-        .and_then(|p| lab::simulate(&p))
+    let result_run = sim::load(&written, &[])
+        .and_then(|p| sim::simulate(&p))
         .map_err(|e| format!("{}: the written preset: {e}", preset_path.display()))?;
     if let Some(run) = together.as_ref().filter(|_| improved) {
         for j in 0..axes {
@@ -461,7 +462,7 @@ fn report(
         md,
         "# Tuning by section 3.3: {label}\n\nWritten by `tdcctl tune` (commit {}). Noise limit {} increments; \
          chattering budget per joint {} {cmd}/s ({}).\n",
-        env!("TDC_COMMIT"),
+        controller::COMMIT,
         args.noise_max,
         budget
             .iter()
@@ -580,9 +581,9 @@ mod tests {
         };
         assert_eq!(run(&args).unwrap(), 0);
         let source = Source::embedded("pendulum").unwrap();
-        let before = lab::simulate(&lab::load(&source, &[]).unwrap()).unwrap();
+        let before = sim::simulate(&sim::load(&source, &[]).unwrap()).unwrap();
         let written = Source::file(&dir.join("preset.toml")).unwrap();
-        let after = lab::simulate(&lab::load(&written, &[]).unwrap()).unwrap();
+        let after = sim::simulate(&sim::load(&written, &[]).unwrap()).unwrap();
         let (b, a) = (before.figures(0), after.figures(0));
         assert!(after.failure.is_none());
         assert!(a.max_abs_error < b.max_abs_error, "{a:?} against {b:?}");

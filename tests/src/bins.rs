@@ -2,7 +2,7 @@
 //!
 //! The binaries belong to other packages, so cargo does not build them for these tests:
 //! build them first in the same profile (the README's test command does:
-//! `cargo build --release -p controller -p plant-sim && cargo test --release -p tdc-tests`).
+//! `cargo build --release --workspace --bins && cargo nextest run --release --workspace`).
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -22,7 +22,7 @@ pub fn bin(name: &str) -> PathBuf {
     assert!(
         path.is_file(),
         "{} is missing: build the binaries first, in the profile of the tests: \
-         `cargo build --release -p controller -p plant-sim` (or without --release for a \
+         `cargo build --release --workspace --bins` (or without --release for a \
          debug test run)",
         path.display()
     );
