@@ -6,8 +6,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use api::ipc::stream::{MAX_MONITORS, StateMonitor};
 use hal::ipc::IpcConfig;
-use hal::ipc::stream::{MAX_MONITORS, StateMonitor};
 use tdc_tests::bins::{self, Running};
 use tdc_tests::rig::{shm_files, unique_prefix};
 
@@ -1209,8 +1209,8 @@ fn a_replay_of_a_served_recording_gives_its_commands_bit_for_bit_and_a_retune_di
 
 /// Part `part` of `parts` of goal `goal`: the waist to `to` and back to 0 over the
 /// second from `t0_s`.
-fn goal_part(goal: u64, part: u32, parts: u32, t0_s: f64, to: f64) -> hal::GoalRequest {
-    let mut r = hal::GoalRequest::new(hal::GoalRequest::FOLLOW, goal, 3);
+fn goal_part(goal: u64, part: u32, parts: u32, t0_s: f64, to: f64) -> api::GoalRequest {
+    let mut r = api::GoalRequest::new(api::GoalRequest::FOLLOW, goal, 3);
     (r.part, r.parts, r.count) = (part, parts, 2);
     for (k, (dt, waist)) in [(0.5, to), (1.0, 0.0)].into_iter().enumerate() {
         r.waypoints[k].t_s = t0_s + dt;
@@ -1227,15 +1227,15 @@ fn goal_part(goal: u64, part: u32, parts: u32, t0_s: f64, to: f64) -> hal::GoalR
 fn a_trajectory_in_parts_runs_only_whole_and_a_late_twice_or_stray_part_aborts_it() {
     let s = serve("atomic", "faraman-at2", &[]);
     let client =
-        hal::ipc::command::CommandClient::open(&IpcConfig::new(&s.prefix)).expect("command client");
-    let answer = |r: &hal::GoalRequest| {
+        api::ipc::command::CommandClient::open(&IpcConfig::new(&s.prefix)).expect("command client");
+    let answer = |r: &api::GoalRequest| {
         let pending = client.send(r).expect("send");
         pending
             .next(Duration::from_secs(5))
             .expect("receive")
             .expect("an answer within 5 s")
     };
-    let aborted = |r: &hal::GoalRequest, why: &str| {
+    let aborted = |r: &api::GoalRequest, why: &str| {
         let a = answer(r);
         assert_eq!(
             (a.goal, a.result_name()),

@@ -9,7 +9,7 @@ use std::collections::{HashMap, VecDeque};
 use std::hash::Hash;
 use std::time::{Duration, Instant};
 
-use hal::GoalRequest;
+use api::GoalRequest;
 
 use crate::plan::Waypoint;
 

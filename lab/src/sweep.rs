@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use controller::lab;
+use crate::sim;
 
 use crate::offline::{self, Base, Progress};
 
@@ -99,6 +99,7 @@ fn points(axes: &[Axis]) -> Vec<Vec<String>> {
     out
 }
 
+#[derive(Debug)]
 pub struct Args {
     pub base: Base,
     pub grid: Vec<Axis>,
@@ -139,7 +140,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
         for (a, v) in args.grid.iter().zip(point) {
             sets.push(offline::assignment(&a.key, v));
         }
-        let preset = lab::load(&source, &sets).map_err(|e| format!("point {i}: {e}"))?;
+        let preset = sim::load(&source, &sets).map_err(|e| format!("point {i}: {e}"))?;
         if i % n == k - 1 {
             presets.push((i, preset));
         }
@@ -184,7 +185,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
         &presets,
         offline::jobs(args.jobs),
         &mut progress,
-        |(_, p)| lab::simulate(p),
+        |(_, p)| sim::simulate(p),
         |so_far| {
             // The points finished so far, a valid CSV (sweep-merge names the rest).
             let done = so_far.iter().filter(|r| matches!(r, Some(Ok(_)))).count();
@@ -222,7 +223,7 @@ pub fn run(args: &Args) -> Result<u8, String> {
 /// The rows of the finished points; how many ended early.
 fn rows<'a>(
     text: &mut String,
-    finished: impl Iterator<Item = (&'a (usize, config::Preset), lab::Run)>,
+    finished: impl Iterator<Item = (&'a (usize, config::Preset), sim::Run)>,
     all: &[Vec<String>],
 ) -> Result<usize, String> {
     let mut failed = 0;
