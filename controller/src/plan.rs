@@ -719,7 +719,7 @@ mod tests {
             .unwrap()
             .check(&env, 1e-3, &["a"])
             .unwrap_err();
-        assert!(e.0.len() < hal::message::REASON_BYTES, "{e}");
+        assert!(e.0.len() < api::message::REASON_BYTES, "{e}");
         assert!(e.0.ends_with("is above position_max = 3"), "{e}");
     }
 
