@@ -26,6 +26,13 @@ pub struct PresetArgs {
     pub service_prefix: Option<String>,
 }
 
+/// A `--law` flag's parser, from the one table of the laws ([`crate::LawKind`]): the
+/// name, checked and listed in `--help`, as the override of `controller.law` takes it.
+pub fn law_names() -> impl clap::builder::TypedValueParser<Value = String> {
+    use clap::builder::TypedValueParser as _;
+    clap::builder::EnumValueParser::<crate::LawKind>::new().map(|l| l.name().to_owned())
+}
+
 fn embedded_names() -> clap::builder::PossibleValuesParser {
     clap::builder::PossibleValuesParser::new(EMBEDDED.map(|(n, _)| n))
 }

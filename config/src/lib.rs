@@ -10,6 +10,7 @@
 //! `--set key=value` overrides ([`apply_override`]) edit the TOML tree before stage one,
 //! so an override is validated exactly like the file.
 
+pub mod arm;
 pub mod cli;
 pub mod raw;
 pub mod runtime;
@@ -60,7 +61,9 @@ pub enum ConfigError {
     Override { arg: String, message: String },
 }
 
-/// The law a run uses.
+/// The law a run uses. [`LawKind::ALL`] is the one table of the laws: their names in
+/// presets, `--set` and on the command line (clap's [`clap::ValueEnum`] is implemented
+/// from it), the allowed values an error lists, and the order tools run them in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LawKind {
     /// Eq. (9).
@@ -72,28 +75,88 @@ pub enum LawKind {
     /// TDCGE whose time-delay estimate takes `mbar_stick` while the encoder shows the
     /// joint stuck (this project's; see `controller::law`).
     Tdcgs,
+    /// TDE with a nonsingular terminal sliding mode (Jin, Lee, Chang and Choi 2009, on
+    /// the manifold of Feng, Yu and Man 2002), the literature baseline.
+    Tdcntsm,
 }
 
 impl LawKind {
-    pub const ALLOWED: &'static str = "one of \"tdc\", \"tdcsa\", \"tdcge\", \"tdcgs\"";
+    /// Every law, in the order tools list and run them.
+    pub const ALL: [Self; 5] = [
+        Self::Tdc,
+        Self::Tdcsa,
+        Self::Tdcge,
+        Self::Tdcgs,
+        Self::Tdcntsm,
+    ];
 
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "tdc" => Some(Self::Tdc),
-            "tdcsa" => Some(Self::Tdcsa),
-            "tdcge" => Some(Self::Tdcge),
-            "tdcgs" => Some(Self::Tdcgs),
-            _ => None,
-        }
-    }
-
+    /// The law's name in presets and on the command line.
     pub const fn name(self) -> &'static str {
         match self {
             Self::Tdc => "tdc",
             Self::Tdcsa => "tdcsa",
             Self::Tdcge => "tdcge",
             Self::Tdcgs => "tdcgs",
+            Self::Tdcntsm => "tdcntsm",
         }
+    }
+
+    /// One line on what the law is (the command line's help).
+    pub const fn about(self) -> &'static str {
+        match self {
+            Self::Tdc => "time delay control, eq. (9)",
+            Self::Tdcsa => "TDC with switching action, eq. (28)-(29)",
+            Self::Tdcge => "TDC with gradient estimator, eq. (17)-(18)",
+            Self::Tdcgs => "TDCGE with a larger M̄ while the joint is stuck",
+            Self::Tdcntsm => "TDE with a nonsingular terminal sliding mode",
+        }
+    }
+
+    /// The law named `s`, if any.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|l| l.name() == s)
+    }
+
+    /// What an error says is allowed: `one of "tdc", "tdcsa", …`.
+    pub fn allowed() -> String {
+        let names: Vec<String> = Self::ALL.iter().map(|l| format!("{:?}", l.name())).collect();
+        format!("one of {}", names.join(", "))
+    }
+
+    /// Whether the law adds the gradient estimate ε̂ of eq. (18) (and needs K_GE).
+    pub const fn has_gradient_estimator(self) -> bool {
+        matches!(self, Self::Tdcge | Self::Tdcgs)
+    }
+}
+
+impl core::fmt::Display for LawKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A law name that is none of [`LawKind::ALL`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown law {name:?}: {}", LawKind::allowed())]
+pub struct UnknownLaw {
+    pub name: String,
+}
+
+impl core::str::FromStr for LawKind {
+    type Err = UnknownLaw;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s).ok_or_else(|| UnknownLaw { name: s.to_owned() })
+    }
+}
+
+impl clap::ValueEnum for LawKind {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::ALL
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()).help(self.about()))
     }
 }
 
@@ -154,7 +217,47 @@ pub struct JointGains {
     pub phi: f64,
     /// M̄ while the joint is stuck (TDCGS), command unit per (rad/s² or m/s²).
     pub mbar_stick: f64,
+    /// TDCGS's stick detector: the joint is stuck while its last `stick_window`
+    /// positions all lie within a band `stick_band` wide (SI: rad or m).
+    pub stick_band: f64,
+    /// Positions the stick detector looks at, 2 to [`MAX_STICK_WINDOW`].
+    pub stick_window: usize,
+    /// TDCNTSM's gains.
+    pub ntsm: NtsmGains,
 }
+
+/// Most positions TDCGS's stick detector looks at (its window, periods).
+pub const MAX_STICK_WINDOW: usize = 32;
+
+/// The gains of TDCNTSM's nonsingular terminal sliding mode, per joint:
+/// s = e + (1/β)·sig(ė)^γ, the reaching law K·sat(s/φ). Zero where the preset sets none
+/// (the law then refuses to load).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NtsmGains {
+    /// β, (rad/s)^γ per rad (or (m/s)^γ per m).
+    pub beta: f64,
+    /// γ, in (1, 2).
+    pub gamma: f64,
+    /// K, the reaching gain, rad/s² (or m/s²).
+    pub k: f64,
+    /// φ, the boundary layer of sat(s/φ), rad (or m).
+    pub phi: f64,
+}
+
+/// The watch on the time-delay estimate (`controller.tde_watch_window_s`,
+/// `controller.tde_watch_fraction`): a joint whose command sat at its limit, or swung
+/// across a quarter of its range against the last period's swing, in more than
+/// `fraction` of the last `window` periods has a diverged or limit-cycling estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TdeWatch {
+    /// The window, periods (at most [`MAX_TDE_WATCH_WINDOW`]).
+    pub window: usize,
+    /// The fraction of the window that trips, in (0, 1].
+    pub fraction: f64,
+}
+
+/// The longest window of the time-delay estimate's watch, periods.
+pub const MAX_TDE_WATCH_WINDOW: usize = 4096;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerParams {
@@ -170,6 +273,8 @@ pub struct ControllerParams {
     pub goal_time_s: f64,
     /// A setpoint stream's longest gap before its controlled stop, s.
     pub setpoint_timeout_s: f64,
+    /// The watch on the time-delay estimate.
+    pub tde_watch: TdeWatch,
 }
 
 /// The motion envelope of one axis, SI (rad or m, and the command's unit). Checked every

@@ -120,7 +120,7 @@ pub struct RawController {
     /// transient).
     #[serde(default)]
     pub evaluate_from_s: f64,
-    /// "tdc", "tdcsa" or "tdcge".
+    /// The law's name, one of `LawKind::ALL` ("tdc", "tdcsa", "tdcge", "tdcgs", "tdcntsm").
     pub law: String,
     /// Optional first-order low-pass of eq. (23)-(24), cut-off in rad/s.
     pub lowpass_cutoff_rad_s: Option<f64>,
@@ -130,6 +130,12 @@ pub struct RawController {
     /// A setpoint stream whose next setpoint has not come for this long ends in a
     /// controlled stop, s (default 0.02: 20 periods at 1 kHz).
     pub setpoint_timeout_s: Option<f64>,
+    /// The watch on the time-delay estimate: a joint whose command is at its limit, or
+    /// swings across a quarter of its range against the last period's swing, in more
+    /// than `tde_watch_fraction` of the last `tde_watch_window_s` faults
+    /// (`tde_divergence`). Window in s (default 0.2), fraction in (0, 1] (default 0.5).
+    pub tde_watch_window_s: Option<f64>,
+    pub tde_watch_fraction: Option<f64>,
     pub joint: Vec<RawJointGains>,
 }
 
@@ -154,6 +160,18 @@ pub struct RawJointGains {
     /// M̄ while the encoder shows the joint stuck, TDCGS only (default: `mbar`), command
     /// unit per (rad/s² or m/s²); within the same stability bound as `mbar`.
     pub mbar_stick: Option<f64>,
+    /// TDCGS's stick detector: the joint counts as stuck while its last
+    /// `stick_window_periods` positions (2 to 32, default 8) lie within a band of
+    /// ± `stick_band_counts` encoder counts (default 1.5: what 1 count rms of noise
+    /// leaves a still joint).
+    pub stick_band_counts: Option<f64>,
+    pub stick_window_periods: Option<u32>,
+    /// TDCNTSM, s = e + (1/β)·sig(ė)^γ and the reaching law K·sat(s/φ): β in (rad/s)^γ
+    /// per rad (or (m/s)^γ per m), γ in (1, 2), K in rad/s² (or m/s²), φ in rad (or m).
+    pub ntsm_beta: Option<f64>,
+    pub ntsm_gamma: Option<f64>,
+    pub ntsm_k: Option<f64>,
+    pub ntsm_phi: Option<f64>,
     /// Motion envelope, checked every cycle before the command is sent (defaults from
     /// the trajectory and the drive; see `AxisEnvelope`). Soft position limits on the
     /// reference and the measured position, rad or m.

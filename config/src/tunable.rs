@@ -4,11 +4,12 @@
 //! Only the control law, its gains and the motion envelope may change while the drive
 //! runs; what the drive agreed at the handshake, the plant and the run's timing may not.
 
-use crate::{ConfigError, LawKind, Preset, Source};
+use crate::{ConfigError, Preset, Source};
 
 /// Keys a running controller takes, as patterns (`N`: a joint index).
 pub const ONLINE_KEYS: &str = "controller.law, controller.lowpass_cutoff_rad_s, \
-     controller.goal_time_s, controller.setpoint_timeout_s, \
+     controller.goal_time_s, controller.setpoint_timeout_s, controller.tde_watch_window_s, \
+     controller.tde_watch_fraction, \
      controller.joint.N.<gain or envelope key>";
 
 /// A running controller's effective preset and how it got there.
@@ -92,9 +93,13 @@ impl Tunable {
         let c = &self.preset.controller;
         let number = |x: f64| format!("{x:?}");
         let effective = match p.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
-            ["controller", "law"] => Some(format!("\"{}\"", law_name(c.law))),
+            ["controller", "law"] => Some(format!("\"{}\"", c.law.name())),
             ["controller", "goal_time_s"] => Some(number(c.goal_time_s)),
             ["controller", "setpoint_timeout_s"] => Some(number(c.setpoint_timeout_s)),
+            ["controller", "tde_watch_window_s"] => {
+                Some(number(c.tde_watch.window as f64 * c.period_s))
+            }
+            ["controller", "tde_watch_fraction"] => Some(number(c.tde_watch.fraction)),
             ["controller", "lowpass_cutoff_rad_s"] => Some(match c.lowpass_cutoff_rad_s {
                 Some(l) => number(l),
                 None => "none (no low-pass)".to_owned(),
@@ -117,6 +122,14 @@ impl Tunable {
                     "k_sa" => Some(g.k_sa),
                     "phi" => Some(g.phi),
                     "mbar_stick" => Some(g.mbar_stick),
+                    "stick_band_counts" => {
+                        Some(g.stick_band / self.preset.drive.axis[i].encoder.resolution())
+                    }
+                    "stick_window_periods" => Some(g.stick_window as f64),
+                    "ntsm_beta" => Some(g.ntsm.beta),
+                    "ntsm_gamma" => Some(g.ntsm.gamma),
+                    "ntsm_k" => Some(g.ntsm.k),
+                    "ntsm_phi" => Some(g.ntsm.phi),
                     "position_min" => Some(e.position_min),
                     "position_max" => Some(e.position_max),
                     "velocity_max" => Some(e.velocity_max),
@@ -165,7 +178,12 @@ impl Tunable {
             p.iter().map(String::as_str).collect::<Vec<_>>().as_slice(),
             [
                 "controller",
-                "law" | "lowpass_cutoff_rad_s" | "goal_time_s" | "setpoint_timeout_s"
+                "law"
+                    | "lowpass_cutoff_rad_s"
+                    | "goal_time_s"
+                    | "setpoint_timeout_s"
+                    | "tde_watch_window_s"
+                    | "tde_watch_fraction"
             ] | ["controller", "joint", _, _]
         );
         if !online {
@@ -207,15 +225,6 @@ impl Tunable {
     }
 }
 
-fn law_name(law: LawKind) -> &'static str {
-    match law {
-        LawKind::Tdc => "tdc",
-        LawKind::Tdcsa => "tdcsa",
-        LawKind::Tdcge => "tdcge",
-        LawKind::Tdcgs => "tdcgs",
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -251,10 +260,10 @@ mod tests {
         );
         let d0 = t.digest();
         let mbar = t.preset().controller.joint[1].mbar;
-        t.set("controller.joint[1].mbar=0.5").unwrap();
-        assert_eq!(t.preset().controller.joint[1].mbar, 0.5);
-        assert_ne!(mbar, 0.5);
-        assert_eq!(t.get("controller.joint.1.mbar").unwrap(), "0.5");
+        t.set("controller.joint[1].mbar=0.03").unwrap();
+        assert_eq!(t.preset().controller.joint[1].mbar, 0.03);
+        assert_ne!(mbar, 0.03);
+        assert_eq!(t.get("controller.joint.1.mbar").unwrap(), "0.03");
         assert_ne!(t.digest(), d0, "the digest follows the effective preset");
         t.set("controller.law=tdc").unwrap();
         assert_eq!(t.get("controller.law").unwrap(), "\"tdc\"");
@@ -282,7 +291,7 @@ mod tests {
         // effective preset is what applying every set in turn gives.
         let mut t = Tunable::new(
             Source::embedded("faraman-at2").unwrap(),
-            vec!["controller.joint.2.mbar=0.3".into()],
+            vec!["controller.joint.2.mbar=0.02".into()],
         )
         .unwrap();
         for k in 0..10_000 {
@@ -299,7 +308,7 @@ mod tests {
         assert_eq!(
             t.overrides(),
             [
-                "controller.joint.2.mbar=0.3",
+                "controller.joint.2.mbar=0.02",
                 "controller.law=tdc",
                 "controller.joint[1].natural_frequency_rad_s=11"
             ]
@@ -307,7 +316,7 @@ mod tests {
         let all = crate::load(
             &Source::embedded("faraman-at2").unwrap(),
             &[
-                "controller.joint.2.mbar=0.3".into(),
+                "controller.joint.2.mbar=0.02".into(),
                 "controller.joint.1.natural_frequency_rad_s=15".into(),
                 "controller.law=tdc".into(),
                 "controller.joint.1.natural_frequency_rad_s=11".into(),

@@ -14,7 +14,7 @@ use hal::{
 };
 
 use crate::envelope::Limit;
-use crate::envelope::{Envelope, Reaction, StallMonitor, StopProfile, Trip};
+use crate::envelope::{Envelope, Reaction, StallMonitor, StopProfile, TdeWatch, Trip};
 use crate::law::{LawOutput, Reference, TdcLaw};
 use crate::plan::{Plan, Refused, Waypoint};
 use crate::supervisor::{Cause, State, Supervisor, Transition};
@@ -257,6 +257,8 @@ pub struct Controller<B> {
     measured_at: u64,
     supervisor: Supervisor,
     stall: StallMonitor,
+    /// The watch on the time-delay estimate (divergence, limit cycle).
+    tde_watch: TdeWatch,
     /// A waypoint trajectory in place of the built-in one, and the period it began at.
     plan: Option<(Box<Plan>, u64)>,
     goal: Goal,
@@ -491,6 +493,12 @@ impl<B: DriveBackend> Controller<B> {
             measured_at: 0,
             supervisor: Supervisor::new(),
             stall: StallMonitor::new(limit, resolution, axes, preset.controller.period_s),
+            tde_watch: TdeWatch::new(
+                &preset.controller.tde_watch,
+                limit,
+                axes,
+                preset.controller.period_s,
+            ),
             plan: None,
             goal: Goal::None,
             goal_time_s: preset.controller.goal_time_s,
@@ -522,6 +530,7 @@ impl<B: DriveBackend> Controller<B> {
     /// Allocation-free.
     pub fn retune(&mut self, params: &config::ControllerParams) {
         self.law.retune(params);
+        self.tde_watch.retune(&params.tde_watch);
         self.envelope = Envelope::new(params.envelope, self.axes, self.period_s);
         self.goal_time_s = params.goal_time_s;
         self.setpoint_timeout_s = params.setpoint_timeout_s;
@@ -604,6 +613,7 @@ impl<B: DriveBackend> Controller<B> {
             // Nothing was applied: the law starts again from rest at the next period,
             // and the trajectory (built-in or a plan) begins after the enable.
             self.law.reset(&[0.0; MAX_AXES]);
+            self.tde_watch.reset();
             self.origin = self.cycle + 1;
             if let Some((_, start)) = self.plan.as_mut() {
                 *start = self.origin;
@@ -1078,6 +1088,7 @@ impl<B: DriveBackend> Controller<B> {
             .envelope
             .check_command(&out.command, &self.last_command, self.cycle)
             .and_then(|()| self.stall.check(&out.command, &self.position, self.cycle))
+            .and_then(|()| self.tde_watch.check(&out.command, self.cycle))
         {
             self.trip = Some(trip);
             self.supervisor

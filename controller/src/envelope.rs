@@ -55,6 +55,11 @@ pub enum Limit {
     /// The command has been at its limit for [`STALL_S`] while the measured position
     /// did not move: a frozen encoder, or a blocked axis.
     Stall,
+    /// The time-delay estimate diverged or limit-cycles: the command sat at its limit,
+    /// or swung across a quarter of its range against the last period's swing, in more
+    /// than `tde_watch_fraction` of the last `tde_watch_window_s` (an M̄ outside the TDC
+    /// stability bound, a feedback delay the estimate cannot take).
+    TdeDivergence,
     /// A waypoint trajectory left its path tolerance: aborted.
     PathTolerance,
     /// A waypoint trajectory did not reach its goal tolerance within `goal_time_s`.
@@ -84,6 +89,10 @@ impl Limit {
             Self::FollowingErrorInStop => "3 × following_error_max (during a controlled stop)",
             Self::FeedbackStep => "feedback_step_max",
             Self::Stall => "the command at its limit with the position still (s)",
+            Self::TdeDivergence => {
+                "tde_divergence: the command at its limit or alternating across it, \
+                 fraction of controller.tde_watch_window_s against tde_watch_fraction"
+            }
             Self::PathTolerance => "path_tolerance",
             Self::GoalTolerance => "goal_tolerance (within goal_time_s)",
             Self::SetpointTimeout => "setpoint_timeout_s (s since the last setpoint)",
@@ -102,6 +111,7 @@ impl Limit {
             | Self::FollowingErrorInStop
             | Self::FeedbackStep
             | Self::Stall
+            | Self::TdeDivergence
             | Self::NonFinitePosition
             | Self::NonFiniteReference
             | Self::NonFiniteCommand => Reaction::SafeOutput,
@@ -343,6 +353,120 @@ impl StallMonitor {
             }
         }
         Ok(())
+    }
+}
+
+/// Watches each axis' time-delay estimate for a divergence or a limit cycle, O(1) per
+/// cycle and allocation-free: a period is *bad* when the command is at its limit, or
+/// when it swings the other way from the last period's swing by more than a quarter of
+/// its range (|u(k) − u(k−1)| ≥ limit/2 with the sign of u(k−1) − u(k−2) reversed). An
+/// estimate outside the TDC bound grows as (1 − M̄/M)^k, alternating at the period: its
+/// swings pass a quarter of the range within tens of periods, then it bangs between
+/// the limits, every period bad. A law that tracks chatters with the encoder's
+/// quantization, swings of a few per cent of the range, and saturates briefly if at all.
+/// More than `fraction` of the last `window` periods bad trips
+/// [`Limit::TdeDivergence`]: the immediate safe output, since a controlled stop would
+/// track its profile with the same estimate. The following error would come later, if
+/// at all: a command banging between its limits averages out, the joint barely moves.
+#[derive(Debug, Clone)]
+pub struct TdeWatch {
+    limit: [f64; MAX_AXES],
+    /// The last two commands per axis, u(k−1) and u(k−2).
+    last: [[f64; 2]; MAX_AXES],
+    /// Commands seen since the start (saturates at 2): a swing needs two.
+    seen: u8,
+    /// One bit per period of the window per axis, a ring; `bad` counts its set bits.
+    bits: [[u64; TDE_WORDS]; MAX_AXES],
+    bad: [usize; MAX_AXES],
+    head: usize,
+    window: usize,
+    trip_above: usize,
+    axes: usize,
+    period_s: f64,
+}
+
+const TDE_WORDS: usize = config::MAX_TDE_WATCH_WINDOW / 64;
+
+impl TdeWatch {
+    /// `limit`: the command limit per axis.
+    pub fn new(
+        watch: &config::TdeWatch,
+        limit: [f64; MAX_AXES],
+        axes: usize,
+        period_s: f64,
+    ) -> Self {
+        let window = watch.window.clamp(1, config::MAX_TDE_WATCH_WINDOW);
+        Self {
+            limit,
+            last: [[0.0; 2]; MAX_AXES],
+            seen: 0,
+            bits: [[0; TDE_WORDS]; MAX_AXES],
+            bad: [0; MAX_AXES],
+            head: 0,
+            window,
+            trip_above: (watch.fraction * window as f64).floor() as usize,
+            axes,
+            period_s,
+        }
+    }
+
+    /// The window and fraction of a retune, the history kept where the window is the
+    /// same (else begun afresh).
+    pub fn retune(&mut self, watch: &config::TdeWatch) {
+        let fresh = Self::new(watch, self.limit, self.axes, self.period_s);
+        if fresh.window != self.window {
+            *self = fresh;
+        } else {
+            self.trip_above = fresh.trip_above;
+        }
+    }
+
+    /// Forgets the history (a new start from rest).
+    pub fn reset(&mut self) {
+        self.bits = [[0; TDE_WORDS]; MAX_AXES];
+        self.bad = [0; MAX_AXES];
+        self.seen = 0;
+        self.head = 0;
+    }
+
+    /// One cycle: the command about to be sent.
+    pub fn check(&mut self, command: &[f64; MAX_AXES], cycle: u64) -> Result<(), Trip> {
+        let slot = self.head;
+        let (word, bit) = (slot / 64, 1u64 << (slot % 64));
+        let mut tripped = None;
+        for i in 0..self.axes {
+            let u = command[i];
+            let lim = self.limit[i];
+            let [u1, u2] = self.last[i];
+            let at_limit = u.abs() >= lim * (1.0 - 1e-9);
+            let swing = u - u1;
+            let alternating =
+                self.seen >= 2 && swing * (u1 - u2) < 0.0 && swing.abs() >= 0.5 * lim;
+            let bad = at_limit || alternating;
+            let bits = &mut self.bits[i][word];
+            if *bits & bit != 0 {
+                self.bad[i] -= 1;
+            }
+            if bad {
+                *bits |= bit;
+                self.bad[i] += 1;
+            } else {
+                *bits &= !bit;
+            }
+            self.last[i] = [u, u1];
+            if self.bad[i] > self.trip_above && tripped.is_none() {
+                tripped = Some(Trip {
+                    limit: Limit::TdeDivergence,
+                    axis: i,
+                    value: self.bad[i] as f64 / self.window as f64,
+                    bound: self.trip_above as f64 / self.window as f64,
+                    cycle,
+                });
+            }
+        }
+        self.seen = self.seen.saturating_add(1).min(2);
+        self.head = (self.head + 1) % self.window;
+        tripped.map_or(Ok(()), Err)
     }
 }
 

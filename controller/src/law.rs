@@ -1,6 +1,6 @@
 //! The control laws of the paper, pure: no clock, no I/O, no allocation, no logging.
 //!
-//! All three share the time-delay estimate of eq. (8) and the injected error dynamics
+//! All share the time-delay estimate of eq. (8) and the injected error dynamics
 //! of eq. (6). In the "simpler formulation" (22), per joint and with L the period,
 //!
 //! ```text
@@ -13,16 +13,32 @@
 //! where λ̄ = λL/(1+λL) when the first-order low-pass of eq. (23)-(24) is on and 1
 //! otherwise.
 //!
-//! TDCGS, this project's fourth law, is TDCGE whose M̄ in the time-delay estimate is
-//! `mbar_stick` while the last three positions are one encoder count (the joint stuck):
-//! there θ̈(k−1) = 0 holds no quantization noise, so the larger M̄ ramps the command
-//! through the friction band sooner without adding chattering (docs/reproduce.md). Velocity and the delayed acceleration come from numerical differentiation
+//! TDCGS, this project's fourth law, is TDCGE whose time-delay estimate takes
+//! `mbar_stick` for M̄ and θ̈(k−1) = 0 while a stick detector says the joint is stuck:
+//! its last `stick_window` positions all lie within a band ± `stick_band` (a count or
+//! two, what the encoder's noise leaves a still joint). There the acceleration is zero,
+//! which the differenced positions only approximate with quantization and noise, so the
+//! larger M̄ ramps the command through the friction band sooner without adding
+//! chattering (docs/reproduce.md).
+//!
+//! TDCNTSM, the literature baseline, is the time-delay estimate with a nonsingular
+//! terminal sliding mode (Jin, Lee, Chang and Choi, IEEE Trans. Ind. Electron. 56(9),
+//! 2009, on the manifold of Feng, Yu and Man, Automatica 38(12), 2002):
+//!
+//! ```text
+//!   s = e + (1/β)·sig(ė)^γ,   1 < γ < 2,   sig(x)^a = |x|^a·sign(x)
+//!   τ(k) = τ(k−1) + λ̄·M̄·( θ̈d + (β/γ)·sig(ė)^(2−γ) + K·sat(s/φ) − θ̈(k−1) )
+//! ```
+//!
+//! which with an exact TDE gives ṡ = −(γ/β)·|ė|^(γ−1)·K·sat(s/φ).
+//!
+//! Velocity and the delayed acceleration come from numerical differentiation
 //! of the measured (quantized) positions: θ̇(k) = (θ(k) − θ(k−1))/L and
 //! θ̈(k−1) = (θ(k) − 2θ(k−1) + θ(k−2))/L², the central difference at k−1, which is the
 //! newest acceleration a causal controller can know. τ(k−1) is the command actually
 //! applied, after saturation, so that nothing winds up.
 
-use config::{ControllerParams, JointGains, LawKind};
+use config::{ControllerParams, JointGains, LawKind, MAX_STICK_WINDOW};
 use hal::MAX_AXES;
 
 /// Desired position, velocity and acceleration per joint, SI.
@@ -46,7 +62,8 @@ pub struct LawOutput {
     pub tde: [f64; MAX_AXES],
     /// Gradient estimate ε̂ (TDCGE), eq. (18); zero otherwise.
     pub eps_hat: [f64; MAX_AXES],
-    /// Sliding variable s (all laws compute it; only TDCSA uses it).
+    /// Sliding variable s: ė + K_D·e + K_P·∫e dt (TDCSA uses it), or TDCNTSM's
+    /// e + (1/β)·sig(ė)^γ under that law.
     pub sliding: [f64; MAX_AXES],
     /// Bit i set if joint i was saturated.
     pub saturated: u32,
@@ -63,9 +80,37 @@ struct JointState {
     /// Last velocity estimate and last time-delay estimate of H, held across a gap.
     velocity: f64,
     tde: f64,
+    /// The last positions, newest at `window_head` (TDCGS's stick detector), and how
+    /// many of them are fresh (since a start or a gap).
+    window: [f64; MAX_STICK_WINDOW],
+    window_head: usize,
+    window_len: usize,
 }
 
-/// TDC, TDCSA or TDCGE for up to [`MAX_AXES`] joints with diagonal gains.
+impl JointState {
+    /// Pushes θ(k) into the stick detector's window and says whether the last
+    /// `stick_window` positions all lie within a band ± `stick_band` wide: the joint
+    /// stuck, up to the encoder's noise. Bounded (at most [`MAX_STICK_WINDOW`]
+    /// compares), allocation-free; a NaN position is never stuck.
+    fn stuck(&mut self, theta: f64, g: &JointGains) -> bool {
+        self.window_head = (self.window_head + 1) % MAX_STICK_WINDOW;
+        self.window[self.window_head] = theta;
+        self.window_len = (self.window_len + 1).min(MAX_STICK_WINDOW);
+        let w = g.stick_window.clamp(2, MAX_STICK_WINDOW);
+        if self.window_len < w {
+            return false;
+        }
+        let (mut lo, mut hi) = (theta, theta);
+        for j in 1..w {
+            let x = self.window[(self.window_head + MAX_STICK_WINDOW - j) % MAX_STICK_WINDOW];
+            lo = lo.min(x);
+            hi = hi.max(x);
+        }
+        theta.is_finite() && hi - lo <= 2.0 * g.stick_band
+    }
+}
+
+/// Any of [`LawKind::ALL`] for up to [`MAX_AXES`] joints with diagonal gains.
 #[derive(Debug, Clone)]
 pub struct TdcLaw {
     kind: LawKind,
@@ -152,6 +197,9 @@ impl TdcLaw {
     /// answered the last command before the overrun), so the gap in the samples lies
     /// between that step and the next: differences resume only from the second step on.
     pub fn resync(&mut self) {
+        for s in &mut self.state {
+            s.window_len = 0;
+        }
         self.start_at_rest = false;
         self.fresh = -1;
     }
@@ -166,6 +214,8 @@ impl TdcLaw {
             let theta = position[i];
             if self.start_at_rest {
                 st.past = [theta, theta];
+                st.window = [theta; MAX_STICK_WINDOW];
+                st.window_len = MAX_STICK_WINDOW;
             }
             let velocity = if self.fresh >= 1 {
                 (theta - st.past[0]) / l
@@ -177,22 +227,34 @@ impl TdcLaw {
             let e = reference.pos[i] - theta;
             let e_dot = reference.vel[i] - velocity;
             st.integral += e * l;
-            let sliding = e_dot + g.k_d * e + g.k_p * st.integral;
-            let mut v = reference.acc[i] + g.k_d * e_dot + g.k_p * e;
+            // The window moves under every law, so that one switched to TDCGS online
+            // finds it current.
+            let still = st.stuck(theta, g);
+            let stuck = self.kind == LawKind::Tdcgs && still;
+            let mut sliding = e_dot + g.k_d * e + g.k_p * st.integral;
             let mut eps_hat = 0.0;
-            if matches!(self.kind, LawKind::Tdcge | LawKind::Tdcgs) {
-                eps_hat = g.k_ge * sliding;
-                v += eps_hat;
-            }
-            // TDCGS: while the last three positions are one encoder count, the joint is
-            // stuck and θ̈(k−1) = 0 holds no quantization noise: the estimate may take
-            // the larger M̄ there at no cost in chattering.
-            let mbar =
-                if self.kind == LawKind::Tdcgs && theta == st.past[0] && st.past[0] == st.past[1] {
-                    g.mbar_stick
-                } else {
-                    g.mbar
-                };
+            let v = if self.kind == LawKind::Tdcntsm {
+                // The NTSM's injected dynamics, eq. (7)-(9) of Jin et al.: with an exact
+                // TDE, ṡ = −(γ/β)·|ė|^(γ−1)·K·sat(s/φ).
+                let n = &g.ntsm;
+                sliding = e + sig(e_dot, n.gamma) / n.beta;
+                reference.acc[i] + n.beta / n.gamma * sig(e_dot, 2.0 - n.gamma) + n.k * sat(sliding, n.phi)
+            } else {
+                let mut v = reference.acc[i] + g.k_d * e_dot + g.k_p * e;
+                if self.kind.has_gradient_estimator() {
+                    eps_hat = g.k_ge * sliding;
+                    v += eps_hat;
+                }
+                v
+            };
+            // TDCGS: while the stick detector says the joint is stuck, its acceleration
+            // is zero, which the differenced (quantized, noisy) positions only
+            // approximate: the estimate takes θ̈(k−1) = 0 and the larger M̄.
+            let (mbar, accel_prev) = if stuck {
+                (g.mbar_stick, 0.0)
+            } else {
+                (g.mbar, accel_prev)
+            };
             let (tde, mut tau) = if have_accel {
                 let tde = st.command - mbar * accel_prev;
                 (tde, st.command + self.lowpass * mbar * (v - accel_prev))
@@ -228,6 +290,15 @@ impl TdcLaw {
     }
 }
 
+/// sig(x)^a = |x|^a·sign(x), with sig(0)^a = 0 (and NaN for a NaN).
+pub fn sig(x: f64, a: f64) -> f64 {
+    if x == 0.0 {
+        0.0
+    } else {
+        x.abs().powf(a).copysign(x)
+    }
+}
+
 /// The saturation function of eq. (29).
 pub fn sat(s: f64, phi: f64) -> f64 {
     if s.abs() < phi { s / phi } else { s.signum() }
@@ -246,6 +317,14 @@ mod tests {
             k_sa: 0.0,
             phi: 0.0,
             mbar_stick: 2.0,
+            stick_band: 0.0,
+            stick_window: 3,
+            ntsm: config::NtsmGains {
+                beta: 10.0,
+                gamma: 1.5,
+                k: 5.0,
+                phi: 0.01,
+            },
         };
         ControllerParams {
             period_s: 1e-3,
@@ -257,6 +336,10 @@ mod tests {
             envelope: [config::AxisEnvelope::OPEN; MAX_AXES],
             goal_time_s: 1.0,
             setpoint_timeout_s: 0.02,
+            tde_watch: config::TdeWatch {
+                window: 200,
+                fraction: 0.5,
+            },
         }
     }
 
@@ -310,6 +393,127 @@ mod tests {
         for k in 2..6 {
             let (a, b) = (ge[k] - ge[k - 1], gs[k] - gs[k - 1]);
             assert!((a - b).abs() < 1e-9 * a.abs(), "step {k}: {b} against {a}");
+        }
+    }
+
+    /// TDCNTSM on an exact-TDE plant (a unit double integrator under a constant load, M̄
+    /// = M): from an error outside the boundary layer, s falls as
+    /// ṡ = −(γ/β)·|ė|^(γ−1)·K·sat(s/φ) predicts, step by step, into the layer, and e
+    /// and ė follow it to rest.
+    #[test]
+    fn tdcntsm_s_decays_as_its_reaching_law_predicts_on_an_exact_tde_plant() {
+        let l = 1e-3;
+        let p = params(LawKind::Tdcntsm, 0.0);
+        let n = p.joint[0].ntsm;
+        let mut law = TdcLaw::new(&p, 1, [f64::INFINITY; MAX_AXES]);
+        let mut plant = Ideal { x: -0.02, v: 0.0 };
+        let r = Reference::default();
+        let mut history = Vec::new();
+        for _ in 0..3000 {
+            let out = law.step(&r, &[plant.x, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            plant.step(out.command[0], 0.3, l);
+            history.push((out.sliding[0], reference_minus(out.velocity[0])));
+        }
+        let predicted = |(s, e_dot): (f64, f64)| {
+            -(n.gamma / n.beta) * e_dot.abs().powf(n.gamma - 1.0) * n.k * sat(s, n.phi)
+        };
+        let (mut compared, mut worst) = (0, 0.0f64);
+        let mut entered = None;
+        for k in 5..history.len() - 1 {
+            let (a, b) = (history[k], history[k + 1]);
+            let measured = (b.0 - a.0) / l;
+            let model = 0.5 * (predicted(a) + predicted(b));
+            // Where the prediction is well above the rounding of a difference of s.
+            if model.abs() > 1e-3 {
+                compared += 1;
+                worst = worst.max((measured / model - 1.0).abs());
+            }
+            if entered.is_none() && a.0.abs() < n.phi {
+                entered = Some(k);
+            }
+        }
+        assert!(compared > 200, "only {compared} steps compared");
+        assert!(worst < 0.1, "ṡ off its reaching law by {:.1} %", 100.0 * worst);
+        let entered = entered.expect("s reaches the boundary layer");
+        // Before it, s only falls (sat = 1); after it, it stays inside.
+        assert!(history[5..entered].windows(2).all(|w| w[1].0 <= w[0].0));
+        assert!(history[entered..].iter().all(|h| h.0.abs() < n.phi));
+        assert!(plant.x.abs() < 1e-4 && plant.v.abs() < 1e-3, "{} {}", plant.x, plant.v);
+    }
+
+    /// ė = θ̇d − θ̂̇ with θ̇d = 0.
+    fn reference_minus(velocity: f64) -> f64 {
+        -velocity
+    }
+
+    #[test]
+    fn sig_keeps_the_sign_and_raises_the_magnitude() {
+        assert_eq!(sig(-4.0, 0.5), -2.0);
+        assert_eq!(sig(9.0, 1.5), 27.0);
+        assert_eq!(sig(0.0, 0.5), 0.0);
+        assert!(sig(f64::NAN, 1.5).is_nan());
+    }
+
+    #[test]
+    fn no_law_panics_or_hides_a_non_finite_input() {
+        for kind in LawKind::ALL {
+            let mut p = params(kind, 50.0);
+            p.joint[0].k_sa = 1.0;
+            p.joint[0].phi = 0.1;
+            let mut law = TdcLaw::new(&p, 1, [10.0; MAX_AXES]);
+            let r = Reference::default();
+            law.step(&r, &[0.0; MAX_AXES]);
+            let out = law.step(&r, &[f64::NAN; MAX_AXES]);
+            assert!(!out.command[0].is_finite() || out.command[0].abs() <= 10.0, "{kind}");
+            let mut bad = Reference::default();
+            bad.vel[0] = f64::INFINITY;
+            let _ = law.step(&bad, &[0.0; MAX_AXES]);
+        }
+    }
+
+    #[test]
+    fn tdcgs_s_stick_detector_holds_through_noise_within_its_band_and_not_past_it() {
+        // A still joint read with ±1 count of noise (band ±1.5 counts over 8 periods)
+        // is stuck: TDCGS's increment is mbar_stick·v with θ̈ = 0, whatever the noise's
+        // differences say; a joint that moves 4 counts a period is not.
+        let res = 1e-5;
+        let mut p = params(LawKind::Tdcgs, 50.0);
+        p.joint[0].stick_band = 1.5 * res;
+        p.joint[0].stick_window = 8;
+        let r = Reference {
+            acc: [0.4; MAX_AXES],
+            ..Reference::default()
+        };
+        let noise = [0.0, 1.0, -1.0, 0.0, 1.0, 1.0, -1.0, 0.0, -1.0, 1.0, 0.0, -1.0];
+        let run = |p: &ControllerParams, positions: &[f64]| {
+            let mut law = TdcLaw::new(p, 1, [1e9; MAX_AXES]);
+            positions
+                .iter()
+                .map(|x| {
+                    let mut pos = [0.0; MAX_AXES];
+                    pos[0] = *x;
+                    law.step(&r, &pos)
+                })
+                .collect::<Vec<_>>()
+        };
+        let still: Vec<f64> = noise.iter().map(|n| n * res).collect();
+        let gs = run(&p, &still);
+        for k in 2..still.len() {
+            let g = &p.joint[0];
+            let v = 0.4 + g.k_d * (-gs[k].velocity[0]) + g.k_p * (-still[k]) + gs[k].eps_hat[0];
+            let increment = gs[k].command[0] - gs[k - 1].command[0];
+            assert!(
+                (increment - g.mbar_stick * v).abs() < 1e-9 * v.abs().max(1.0),
+                "step {k}: {increment} against {}",
+                g.mbar_stick * v
+            );
+        }
+        let moving: Vec<f64> = (0..12).map(|k| 4.0 * res * f64::from(k)).collect();
+        let mut ge = p;
+        ge.law = LawKind::Tdcge;
+        let (a, b) = (run(&p, &moving), run(&ge, &moving));
+        for k in 2..moving.len() {
+            assert_eq!(a[k].command[0], b[k].command[0], "step {k}");
         }
     }
 

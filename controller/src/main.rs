@@ -34,7 +34,7 @@ struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
     /// Control law (overrides controller.law).
-    #[arg(long, value_parser = ["tdc", "tdcsa", "tdcge", "tdcgs"])]
+    #[arg(long, value_parser = config::cli::law_names())]
     law: Option<String>,
     /// Run length in seconds (overrides controller.duration_s).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]

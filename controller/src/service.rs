@@ -152,15 +152,6 @@ struct Parts {
 /// A part-trajectory whose next part has not come for this long is dropped.
 const PARTS_TIMEOUT: Duration = Duration::from_secs(10);
 
-fn law_name(law: config::LawKind) -> &'static str {
-    match law {
-        config::LawKind::Tdc => "tdc",
-        config::LawKind::Tdcsa => "tdcsa",
-        config::LawKind::Tdcge => "tdcge",
-        config::LawKind::Tdcgs => "tdcgs",
-    }
-}
-
 /// The `status` answer: a JSON object.
 fn status_json(
     tunable: &Tunable,
@@ -174,7 +165,7 @@ fn status_json(
         "source": tunable.label(),
         "digest": tunable.digest(),
         "sets": tunable.sets(),
-        "law": law_name(p.controller.law),
+        "law": p.controller.law.name(),
         "drive": serving.drive,
         "uptime_s": serving.started.elapsed().as_secs_f64(),
         "goals_open": goals.len(),

@@ -5,8 +5,9 @@ use hal::MAX_AXES;
 use super::{Check, per_axis};
 use crate::raw::{RawController, RawTrajectory};
 use crate::{
-    AxisKind, ConfigError, ControllerParams, DriveParams, JointGains, LawKind, PlantModel,
-    TrajectoryKind, TrajectoryParams,
+    AxisKind, ConfigError, ControllerParams, DriveParams, JointGains, LawKind,
+    MAX_STICK_WINDOW, MAX_TDE_WATCH_WINDOW, NtsmGains, PlantModel, TdeWatch, TrajectoryKind,
+    TrajectoryParams,
 };
 
 /// The controller's clock, checked before the rest of the controller: the plant's
@@ -116,15 +117,16 @@ pub(super) fn controller(
     raw: &RawController,
     timing: Timing,
     model: &PlantModel,
-    axes: usize,
+    drive: &DriveParams,
 ) -> Result<ControllerParams, ConfigError> {
+    let axes = drive.axes;
     let Timing {
         period_s,
         duration_s,
         evaluate_from_s,
     } = timing;
     let law = LawKind::parse(&raw.law)
-        .ok_or_else(|| c.fail("controller.law", format!("{:?}", raw.law), LawKind::ALLOWED))?;
+        .ok_or_else(|| c.fail("controller.law", format!("{:?}", raw.law), &LawKind::allowed()))?;
     let lowpass_cutoff_rad_s = match raw.lowpass_cutoff_rad_s {
         None => None,
         Some(v) => Some(c.positive("controller.lowpass_cutoff_rad_s", v)?),
@@ -145,6 +147,9 @@ pub(super) fn controller(
         k_sa: 0.0,
         phi: 0.0,
         mbar_stick: 0.0,
+        stick_band: 0.0,
+        stick_window: 2,
+        ntsm: NtsmGains::default(),
     }; MAX_AXES];
     for (i, g) in raw.joint.iter().enumerate() {
         let key = |k: &str| format!("controller.joint[{i}].{k}");
@@ -172,7 +177,42 @@ pub(super) fn controller(
             })?,
             (Some(v), None) => c.positive(&key("mbar_stick"), v)?,
         };
-        if (law == LawKind::Tdcge || law == LawKind::Tdcgs) && k_ge == 0.0 {
+        let resolution = drive.axis[i].encoder.resolution();
+        let stick_band = match g.stick_band_counts {
+            None => 1.5,
+            Some(b) => c.range(&key("stick_band_counts"), b, 0.0, true, 1e3)?,
+        } * resolution;
+        let stick_window = match g.stick_window_periods {
+            None => 8,
+            Some(w) if (2..=MAX_STICK_WINDOW as u32).contains(&w) => w as usize,
+            Some(w) => {
+                return Err(c.fail(
+                    &key("stick_window_periods"),
+                    w,
+                    &format!("must be a whole number of periods from 2 to {MAX_STICK_WINDOW}"),
+                ));
+            }
+        };
+        let ntsm = ntsm_gains(c, i, g)?;
+        if law == LawKind::Tdcntsm {
+            let missing = [
+                ("ntsm_beta", g.ntsm_beta),
+                ("ntsm_gamma", g.ntsm_gamma),
+                ("ntsm_k", g.ntsm_k),
+                ("ntsm_phi", g.ntsm_phi),
+            ]
+            .into_iter()
+            .find(|(_, v)| v.is_none());
+            if let Some((k, _)) = missing {
+                return Err(c.fail(
+                    &key(k),
+                    "missing",
+                    "law tdcntsm needs ntsm_beta > 0, ntsm_gamma in (1, 2), ntsm_k ≥ 0 and \
+                     ntsm_phi > 0 on every joint",
+                ));
+            }
+        }
+        if law.has_gradient_estimator() && k_ge == 0.0 {
             return Err(c.fail(
                 &key("k_ge_per_s"),
                 k_ge,
@@ -198,8 +238,47 @@ pub(super) fn controller(
             k_sa,
             phi,
             mbar_stick,
+            stick_band,
+            stick_window,
+            ntsm,
         };
     }
+    let tde_watch = TdeWatch {
+        window: match raw.tde_watch_window_s {
+            None => ((0.2 / period_s).round() as usize).clamp(10, MAX_TDE_WATCH_WINDOW),
+            Some(w) => {
+                let hi = MAX_TDE_WATCH_WINDOW as f64 * period_s;
+                let w = c
+                    .range("controller.tde_watch_window_s", w, 10.0 * period_s, true, hi + 1e-12)
+                    .map_err(|_| {
+                        c.fail(
+                            "controller.tde_watch_window_s",
+                            w,
+                            &format!(
+                                "must be a finite number of s in [10·period_s, \
+                                 {MAX_TDE_WATCH_WINDOW}·period_s] = [{}, {}]",
+                                round6(10.0 * period_s),
+                                round6(hi)
+                            ),
+                        )
+                    })?;
+                ((w / period_s).round() as usize).clamp(10, MAX_TDE_WATCH_WINDOW)
+            }
+        },
+        fraction: match raw.tde_watch_fraction {
+            None => 0.5,
+            Some(f) => {
+                if !(f.is_finite() && f > 0.0 && f <= 1.0) {
+                    return Err(c.fail(
+                        "controller.tde_watch_fraction",
+                        f,
+                        "must be a finite number in (0, 1]",
+                    ));
+                }
+                f
+            }
+        },
+    };
     Ok(ControllerParams {
         period_s,
         duration_s,
@@ -216,7 +295,108 @@ pub(super) fn controller(
             Some(g) => c.range("controller.setpoint_timeout_s", g, period_s, true, 1.0)?,
             None => (20.0 * period_s).min(1.0),
         },
+        tde_watch,
     })
+}
+
+/// TDCNTSM's gains of joint `i`, each checked where given (zero where absent).
+fn ntsm_gains(
+    c: &Check<'_>,
+    i: usize,
+    g: &crate::raw::RawJointGains,
+) -> Result<NtsmGains, ConfigError> {
+    let key = |k: &str| format!("controller.joint[{i}].{k}");
+    let gamma = match g.ntsm_gamma {
+        None => 0.0,
+        Some(v) if v.is_finite() && v > 1.0 && v < 2.0 => v,
+        Some(v) => {
+            return Err(c.fail(
+                &key("ntsm_gamma"),
+                v,
+                "must be a finite number in (1, 2), open: γ ≤ 1 makes the manifold \
+                 singular, γ ≥ 2 its reaching law",
+            ));
+        }
+    };
+    let opt = |k: &str, v: Option<f64>, positive: bool| match v {
+        None => Ok(0.0),
+        Some(v) if positive => c.positive(&key(k), v),
+        Some(v) => c.non_negative(&key(k), v),
+    };
+    Ok(NtsmGains {
+        beta: opt("ntsm_beta", g.ntsm_beta, true)?,
+        gamma,
+        k: opt("ntsm_k", g.ntsm_k, false)?,
+        phi: opt("ntsm_phi", g.ntsm_phi, true)?,
+    })
+}
+
+/// Where the plant's inertia depends on the configuration (the RRR arm), M̄ (and TDCGS's
+/// `mbar_stick`) within the TDC stability bound ‖I − M(θ)⁻¹·M̄‖ < 1 at every position of
+/// the envelope (a grid over its soft limits: M does not depend on the first joint, whose
+/// turn about the base's vertical is a symmetry of the arm). Refused with the same words
+/// as the constant-inertia plants' bound, naming the joint whose M̄ is farthest from its
+/// own M_ii.
+pub(super) fn arm_bound(
+    c: &Check<'_>,
+    params: &ControllerParams,
+    model: &PlantModel,
+) -> Result<(), ConfigError> {
+    use crate::ARM_JOINTS;
+    let Some(arm) = crate::arm::ArmModel::new(model) else {
+        return Ok(());
+    };
+    const N: usize = 25;
+    let env = &params.envelope;
+    let at = |j: usize, k: usize| {
+        let (lo, hi) = (env[j].position_min, env[j].position_max);
+        lo + (hi - lo) * k as f64 / (N - 1) as f64
+    };
+    let waist = 0.5 * (env[0].position_min + env[0].position_max);
+    for (name, pick) in [
+        ("mbar", (|g: &JointGains| g.mbar) as fn(&JointGains) -> f64),
+        ("mbar_stick", |g: &JointGains| g.mbar_stick),
+    ] {
+        let mbar: [f64; ARM_JOINTS] = core::array::from_fn(|j| pick(&params.joint[j]));
+        let (mut worst, mut worst_q) = (0.0f64, [0.0; ARM_JOINTS]);
+        let mut m_lo = [f64::INFINITY; ARM_JOINTS];
+        let mut diagonal = [0.0f64; ARM_JOINTS];
+        for a in 0..N {
+            for b in 0..N {
+                let q = [waist, at(1, a), at(2, b)];
+                let norm = arm.tdc_bound(&q, &mbar);
+                if !(norm < worst) {
+                    (worst, worst_q) = (norm, q);
+                }
+                let mc = arm.command_inertia(&nalgebra::Vector3::from(q));
+                for j in 0..ARM_JOINTS {
+                    m_lo[j] = m_lo[j].min(mc[j]);
+                    diagonal[j] = diagonal[j].max((1.0 - mbar[j] / mc[j]).abs());
+                }
+            }
+        }
+        if worst < 1.0 {
+            continue;
+        }
+        let j = (0..ARM_JOINTS)
+            .max_by(|x, y| diagonal[*x].total_cmp(&diagonal[*y]))
+            .unwrap_or(0);
+        let q = worst_q.map(round6);
+        return Err(c.fail(
+            &format!("controller.joint[{j}].{name}"),
+            mbar[j],
+            &format!(
+                "must satisfy the TDC stability bound ‖I − M(θ)⁻¹·M̄‖ < 1 over the \
+                 envelope's positions (for joint {j} alone: 0 < {name} < 2·M = {}, M = {} \
+                 for this plant, its least M_ii there); with these M̄ the norm reaches {} \
+                 at θ = {q:?} rad",
+                round6(2.0 * m_lo[j]),
+                round6(m_lo[j]),
+                round6(worst)
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// A number as people write it: six decimals at most, no binary noise.

@@ -81,7 +81,7 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
     let initial_position = plant::initial_position(&c, &raw.plant, axes, trajectory.home)?;
 
     // Controller.
-    let mut controller = controller::controller(&c, &raw.controller, timing, &model, axes)?;
+    let mut controller = controller::controller(&c, &raw.controller, timing, &model, &drive)?;
     controller.envelope = envelope::envelope(
         &c,
         &raw.controller,
@@ -90,6 +90,7 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
         timing.period_s,
         &initial_position,
     )?;
+    controller::arm_bound(&c, &controller, &model)?;
 
     Ok(Preset {
         name: fixed_name(&raw.name),

@@ -156,7 +156,7 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
         /// The law to replay (overrides controller.law).
-        #[arg(long, value_parser = ["tdc", "tdcsa", "tdcge", "tdcgs"])]
+        #[arg(long, value_parser = config::cli::law_names())]
         law: Option<String>,
         /// Write both commands per cycle to this CSV.
         #[arg(long, value_name = "FILE.csv")]
