@@ -73,16 +73,26 @@ fn every_law_runs_every_preset_to_its_end_without_tripping_the_tde_watch() {
 }
 
 #[test]
-fn tdcntsm_tracks_every_preset_within_a_few_times_tdcge_s_error() {
+fn tdcntsm_tracks_every_preset_at_least_as_well_as_tdc_at_no_more_chattering() {
+    // The literature baseline at the presets' gains (chosen by the rule of the presets'
+    // comments, the PD's stiffness inside the boundary layer): it must track, within
+    // TDC's error (with a margin) and without more chattering than TDCGE's.
     for name in PRESETS {
-        let (e0, ge) = run(&with_law(name, LawKind::Tdcge, &[]));
-        let (e1, ntsm) = run(&with_law(name, LawKind::Tdcntsm, &[]));
-        assert!(e0.is_none() && e1.is_none(), "{name}");
-        for (j, (a, b)) in ge.iter().zip(&ntsm).enumerate() {
-            eprintln!("{name} joint {j}: TDCGE {a:?}, TDCNTSM {b:?}");
+        let runs: Vec<_> = [LawKind::Tdc, LawKind::Tdcge, LawKind::Tdcntsm]
+            .into_iter()
+            .map(|law| run(&with_law(name, law, &[])))
+            .collect();
+        assert!(runs.iter().all(|(end, _)| end.is_none()), "{name}");
+        for j in 0..runs[0].1.len() {
+            let (tdc, ge, ntsm) = (runs[0].1[j], runs[1].1[j], runs[2].1[j]);
+            eprintln!("{name} joint {j}: TDC {tdc:?}, TDCGE {ge:?}, TDCNTSM {ntsm:?}");
             assert!(
-                b.max_abs_error < 10.0 * a.max_abs_error,
-                "{name} joint {j}: TDCNTSM {b:?} against TDCGE {a:?}"
+                ntsm.max_abs_error < 1.25 * tdc.max_abs_error,
+                "{name} joint {j}: TDCNTSM {ntsm:?} against TDC {tdc:?}"
+            );
+            assert!(
+                ntsm.chattering_per_s < 1.05 * ge.chattering_per_s,
+                "{name} joint {j}: TDCNTSM {ntsm:?} against TDCGE {ge:?}"
             );
         }
     }
@@ -119,15 +129,25 @@ fn tdcgs_at_each_ideal_preset_s_own_gains_leads_tdcge_at_no_more_chattering() {
 }
 
 #[test]
-fn tdcgs_keeps_its_lead_through_encoder_noise_up_to_one_count_rms() {
+fn tdcgs_leads_through_encoder_noise_to_half_a_count_rms_and_is_never_behind_to_one() {
     // The 1-DOF arm, its own gains, the encoder's noise before quantization.
     for noise in [0.0, 0.3, 0.5, 1.0] {
         let set = format!("plant.noise_counts={noise}");
         let r = tdcgs_against_tdcge("pendulum", &[&set]);
         let (error, chattering) = r[0];
-        eprintln!("noise {noise} count rms: TDCGS/TDCGE error {error:.3}, chattering {chattering:.3}");
-        assert!(error < 1.0, "noise {noise}: error ratio {error}");
-        assert!(chattering <= 1.05, "noise {noise}: chattering ratio {chattering}");
+        eprintln!(
+            "noise {noise} count rms: TDCGS/TDCGE error {error:.3}, chattering {chattering:.3}"
+        );
+        // Ahead while the noise leaves the stick visible; never behind TDCGE: where the
+        // detector cannot see the stick through the noise, TDCGS is TDCGE.
+        if noise <= 0.5 {
+            assert!(error < 0.9, "noise {noise}: error ratio {error}");
+        }
+        assert!(error <= 1.0 + 1e-9, "noise {noise}: error ratio {error}");
+        assert!(
+            chattering <= 1.05,
+            "noise {noise}: chattering ratio {chattering}"
+        );
     }
 }
 
@@ -165,7 +185,11 @@ fn an_mbar_far_above_the_bound_faults_by_name_within_a_second() {
             let (trip, k) = trip_of(&p);
             let t = k as f64 * p.controller.period_s;
             eprintln!("{name} under {law}: {trip} at {t:.3} s");
-            assert_eq!(trip.limit, Limit::TdeDivergence, "{name} under {law}: {trip}");
+            assert_eq!(
+                trip.limit,
+                Limit::TdeDivergence,
+                "{name} under {law}: {trip}"
+            );
             assert!(trip.limit.name().contains("tde_divergence"));
             assert!(t < 1.0, "{name} under {law}: only at {t} s");
         }

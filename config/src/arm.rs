@@ -342,7 +342,6 @@ pub fn spd_inverse(a: &M3) -> Option<M3> {
     Some(inv_l.tr_mul(&inv_l))
 }
 
-
 impl ArmModel {
     /// ‖I − M_c(θ)⁻¹·M̄‖₂ at `q`, the TDC stability bound's norm (it must stay below 1):
     /// M_c = diag(1/g)·(M(θ) + G_r) is the inertia the command sees (motor N·m per joint

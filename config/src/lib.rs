@@ -119,7 +119,10 @@ impl LawKind {
 
     /// What an error says is allowed: `one of "tdc", "tdcsa", …`.
     pub fn allowed() -> String {
-        let names: Vec<String> = Self::ALL.iter().map(|l| format!("{:?}", l.name())).collect();
+        let names: Vec<String> = Self::ALL
+            .iter()
+            .map(|l| format!("{:?}", l.name()))
+            .collect();
         format!("one of {}", names.join(", "))
     }
 

@@ -161,9 +161,9 @@ pub struct RawJointGains {
     /// unit per (rad/s² or m/s²); within the same stability bound as `mbar`.
     pub mbar_stick: Option<f64>,
     /// TDCGS's stick detector: the joint counts as stuck while its last
-    /// `stick_window_periods` positions (2 to 32, default 8) lie within a band of
-    /// ± `stick_band_counts` encoder counts (default 1.5: what 1 count rms of noise
-    /// leaves a still joint).
+    /// `stick_window_periods` positions (2 to 32, default 3) lie within a band of
+    /// ± `stick_band_counts` encoder counts (default 0: all on one count). A wider band
+    /// takes a slowly moving joint for a stuck one (docs/reproduce.md).
     pub stick_band_counts: Option<f64>,
     pub stick_window_periods: Option<u32>,
     /// TDCNTSM, s = e + (1/β)·sig(ė)^γ and the reaching law K·sat(s/φ): β in (rad/s)^γ

@@ -17,7 +17,10 @@ fn refused(name: &str, overrides: &[&str], parts: &[&str]) -> String {
         Err(e) => e.to_string(),
     };
     for p in parts {
-        assert!(msg.contains(p), "{overrides:?}: {msg:?} does not mention {p:?}");
+        assert!(
+            msg.contains(p),
+            "{overrides:?}: {msg:?} does not mention {p:?}"
+        );
     }
     msg
 }
@@ -56,11 +59,23 @@ fn the_law_table_parses_every_name_it_lists_and_refuses_others_listing_them() {
 fn tdcntsm_gains_are_checked_by_key_and_required_by_the_law() {
     let law = "controller.law=\"tdcntsm\"";
     for (set, parts) in [
-        ("controller.joint.0.ntsm_gamma=2.0", &["ntsm_gamma", "= 2", "(1, 2)"][..]),
-        ("controller.joint.0.ntsm_gamma=1.0", &["ntsm_gamma", "= 1", "(1, 2)"]),
-        ("controller.joint.0.ntsm_beta=0.0", &["ntsm_beta", "= 0", "> 0"]),
+        (
+            "controller.joint.0.ntsm_gamma=2.0",
+            &["ntsm_gamma", "= 2", "(1, 2)"][..],
+        ),
+        (
+            "controller.joint.0.ntsm_gamma=1.0",
+            &["ntsm_gamma", "= 1", "(1, 2)"],
+        ),
+        (
+            "controller.joint.0.ntsm_beta=0.0",
+            &["ntsm_beta", "= 0", "> 0"],
+        ),
         ("controller.joint.0.ntsm_k=-1.0", &["ntsm_k", "= -1", "≥ 0"]),
-        ("controller.joint.0.ntsm_phi=0.0", &["ntsm_phi", "= 0", "> 0"]),
+        (
+            "controller.joint.0.ntsm_phi=0.0",
+            &["ntsm_phi", "= 0", "> 0"],
+        ),
         ("controller.joint.0.ntsm_phi=nan", &["ntsm_phi", "NaN"]),
     ] {
         refused("pendulum", &[law, set], parts);
@@ -77,9 +92,13 @@ fn tdcntsm_gains_are_checked_by_key_and_required_by_the_law() {
         label: "bare.toml".into(),
         text,
     };
-    let e = config::load(&bare, &[law.to_owned()]).unwrap_err().to_string();
+    let e = config::load(&bare, &[law.to_owned()])
+        .unwrap_err()
+        .to_string();
     assert!(
-        e.contains("bare.toml") && e.contains("controller.joint[0].ntsm_beta") && e.contains("missing"),
+        e.contains("bare.toml")
+            && e.contains("controller.joint[0].ntsm_beta")
+            && e.contains("missing"),
         "{e}"
     );
     assert!(config::load(&bare, &["controller.law=\"tdcge\"".to_owned()]).is_ok());
@@ -121,9 +140,10 @@ fn the_stick_detector_and_the_tde_watch_are_checked_by_key() {
     assert_eq!(p.controller.tde_watch.window, 200);
     assert_eq!(p.controller.tde_watch.fraction, 0.5);
     let g = &p.controller.joint[0];
-    assert_eq!(g.stick_window, 8);
+    assert_eq!((g.stick_window, g.stick_band), (3, 0.0));
+    let p = load("pendulum", &["controller.joint.0.stick_band_counts=1.5"]).unwrap();
     let res = p.drive.axis[0].encoder.resolution();
-    assert!((g.stick_band / res - 1.5).abs() < 1e-12);
+    assert!((p.controller.joint[0].stick_band / res - 1.5).abs() < 1e-12);
 }
 
 #[test]
@@ -148,8 +168,15 @@ fn an_arm_mbar_outside_the_tdc_bound_is_refused_at_load_and_online_in_the_same_w
     assert_eq!(*t.preset(), before, "a refused set changes nothing");
     // The same words as the 1-DOF plants' refusal.
     let one_dof = refused("pendulum", &["controller.joint.0.mbar=2.5"], &[]);
-    for words in ["must satisfy the TDC stability bound", "0 < mbar < 2·M =", "for this plant"] {
-        assert!(one_dof.contains(words) && at_load.contains(words), "{words}");
+    for words in [
+        "must satisfy the TDC stability bound",
+        "0 < mbar < 2·M =",
+        "for this plant",
+    ] {
+        assert!(
+            one_dof.contains(words) && at_load.contains(words),
+            "{words}"
+        );
     }
     // Just inside on every joint loads; TDCGS's mbar_stick is held to the same bound.
     assert!(load("faraman-at2", &[]).is_ok());

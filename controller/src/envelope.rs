@@ -440,8 +440,7 @@ impl TdeWatch {
             let [u1, u2] = self.last[i];
             let at_limit = u.abs() >= lim * (1.0 - 1e-9);
             let swing = u - u1;
-            let alternating =
-                self.seen >= 2 && swing * (u1 - u2) < 0.0 && swing.abs() >= 0.5 * lim;
+            let alternating = self.seen >= 2 && swing * (u1 - u2) < 0.0 && swing.abs() >= 0.5 * lim;
             let bad = at_limit || alternating;
             let bits = &mut self.bits[i][word];
             if *bits & bit != 0 {

@@ -14,12 +14,14 @@
 //! otherwise.
 //!
 //! TDCGS, this project's fourth law, is TDCGE whose time-delay estimate takes
-//! `mbar_stick` for M̄ and θ̈(k−1) = 0 while a stick detector says the joint is stuck:
-//! its last `stick_window` positions all lie within a band ± `stick_band` (a count or
-//! two, what the encoder's noise leaves a still joint). There the acceleration is zero,
-//! which the differenced positions only approximate with quantization and noise, so the
-//! larger M̄ ramps the command through the friction band sooner without adding
-//! chattering (docs/reproduce.md).
+//! `mbar_stick` for M̄ while a stick detector says the joint is stuck: its last
+//! `stick_window` positions all lie within a band ± `stick_band` (by default three
+//! positions on one count, as the law was first written). There θ̈(k−1) = 0 holds no
+//! quantization noise, so the larger M̄ ramps the command through the friction band
+//! sooner without adding chattering (docs/reproduce.md). A band wider than the noise
+//! also takes a slowly moving joint for a stuck one, which costs more than the ramp
+//! gains; under encoder noise the default detector rarely fires and TDCGS falls back to
+//! TDCGE, never behind it (tests/laws.rs).
 //!
 //! TDCNTSM, the literature baseline, is the time-delay estimate with a nonsingular
 //! terminal sliding mode (Jin, Lee, Chang and Choi, IEEE Trans. Ind. Electron. 56(9),
@@ -238,7 +240,9 @@ impl TdcLaw {
                 // TDE, ṡ = −(γ/β)·|ė|^(γ−1)·K·sat(s/φ).
                 let n = &g.ntsm;
                 sliding = e + sig(e_dot, n.gamma) / n.beta;
-                reference.acc[i] + n.beta / n.gamma * sig(e_dot, 2.0 - n.gamma) + n.k * sat(sliding, n.phi)
+                reference.acc[i]
+                    + n.beta / n.gamma * sig(e_dot, 2.0 - n.gamma)
+                    + n.k * sat(sliding, n.phi)
             } else {
                 let mut v = reference.acc[i] + g.k_d * e_dot + g.k_p * e;
                 if self.kind.has_gradient_estimator() {
@@ -247,14 +251,9 @@ impl TdcLaw {
                 }
                 v
             };
-            // TDCGS: while the stick detector says the joint is stuck, its acceleration
-            // is zero, which the differenced (quantized, noisy) positions only
-            // approximate: the estimate takes θ̈(k−1) = 0 and the larger M̄.
-            let (mbar, accel_prev) = if stuck {
-                (g.mbar_stick, 0.0)
-            } else {
-                (g.mbar, accel_prev)
-            };
+            // TDCGS: while the stick detector says the joint is stuck, the estimate may
+            // take the larger M̄: the ramp through the friction band is faster there.
+            let mbar = if stuck { g.mbar_stick } else { g.mbar };
             let (tde, mut tau) = if have_accel {
                 let tde = st.command - mbar * accel_prev;
                 (tde, st.command + self.lowpass * mbar * (v - accel_prev))
@@ -402,14 +401,17 @@ mod tests {
     /// and ė follow it to rest.
     #[test]
     fn tdcntsm_s_decays_as_its_reaching_law_predicts_on_an_exact_tde_plant() {
-        let l = 1e-3;
-        let p = params(LawKind::Tdcntsm, 0.0);
+        // A fine period, so that the discrete loop (the velocity a backward difference,
+        // the TDE a period late) is close to the continuous analysis.
+        let l = 1e-4;
+        let mut p = params(LawKind::Tdcntsm, 0.0);
+        p.period_s = l;
         let n = p.joint[0].ntsm;
         let mut law = TdcLaw::new(&p, 1, [f64::INFINITY; MAX_AXES]);
         let mut plant = Ideal { x: -0.02, v: 0.0 };
         let r = Reference::default();
         let mut history = Vec::new();
-        for _ in 0..3000 {
+        for _ in 0..30_000 {
             let out = law.step(&r, &[plant.x, 0.0, 0.0, 0.0, 0.0, 0.0]);
             plant.step(out.command[0], 0.3, l);
             history.push((out.sliding[0], reference_minus(out.velocity[0])));
@@ -419,7 +421,7 @@ mod tests {
         };
         let (mut compared, mut worst) = (0, 0.0f64);
         let mut entered = None;
-        for k in 5..history.len() - 1 {
+        for k in 20..history.len() - 1 {
             let (a, b) = (history[k], history[k + 1]);
             let measured = (b.0 - a.0) / l;
             let model = 0.5 * (predicted(a) + predicted(b));
@@ -433,12 +435,21 @@ mod tests {
             }
         }
         assert!(compared > 200, "only {compared} steps compared");
-        assert!(worst < 0.1, "ṡ off its reaching law by {:.1} %", 100.0 * worst);
+        assert!(
+            worst < 0.03,
+            "ṡ off its reaching law by {:.1} %",
+            100.0 * worst
+        );
         let entered = entered.expect("s reaches the boundary layer");
         // Before it, s only falls (sat = 1); after it, it stays inside.
-        assert!(history[5..entered].windows(2).all(|w| w[1].0 <= w[0].0));
+        assert!(history[20..entered].windows(2).all(|w| w[1].0 <= w[0].0));
         assert!(history[entered..].iter().all(|h| h.0.abs() < n.phi));
-        assert!(plant.x.abs() < 1e-4 && plant.v.abs() < 1e-3, "{} {}", plant.x, plant.v);
+        assert!(
+            plant.x.abs() < 1e-4 && plant.v.abs() < 1e-3,
+            "{} {}",
+            plant.x,
+            plant.v
+        );
     }
 
     /// ė = θ̇d − θ̂̇ with θ̇d = 0.
@@ -464,7 +475,10 @@ mod tests {
             let r = Reference::default();
             law.step(&r, &[0.0; MAX_AXES]);
             let out = law.step(&r, &[f64::NAN; MAX_AXES]);
-            assert!(!out.command[0].is_finite() || out.command[0].abs() <= 10.0, "{kind}");
+            assert!(
+                !out.command[0].is_finite() || out.command[0].abs() <= 10.0,
+                "{kind}"
+            );
             let mut bad = Reference::default();
             bad.vel[0] = f64::INFINITY;
             let _ = law.step(&bad, &[0.0; MAX_AXES]);
@@ -474,9 +488,9 @@ mod tests {
     #[test]
     fn tdcgs_s_stick_detector_holds_through_noise_within_its_band_and_not_past_it() {
         // A still joint read with ±1 count of noise (band ±1.5 counts over 8 periods)
-        // is stuck: TDCGS's increment is mbar_stick·v with θ̈ = 0, whatever the noise's
-        // differences say; a joint that moves 4 counts a period is not.
-        let res = 1e-5;
+        // is stuck: TDCGS's increment is mbar_stick·(v − θ̈(k−1)); a joint that moves
+        // 4 counts a period is not, and TDCGS makes TDCGE's increments.
+        let (l, res) = (1e-3, 1e-5);
         let mut p = params(LawKind::Tdcgs, 50.0);
         p.joint[0].stick_band = 1.5 * res;
         p.joint[0].stick_window = 8;
@@ -484,7 +498,9 @@ mod tests {
             acc: [0.4; MAX_AXES],
             ..Reference::default()
         };
-        let noise = [0.0, 1.0, -1.0, 0.0, 1.0, 1.0, -1.0, 0.0, -1.0, 1.0, 0.0, -1.0];
+        let noise = [
+            0.0, 1.0, -1.0, 0.0, 1.0, 1.0, -1.0, 0.0, -1.0, 1.0, 0.0, -1.0,
+        ];
         let run = |p: &ControllerParams, positions: &[f64]| {
             let mut law = TdcLaw::new(p, 1, [1e9; MAX_AXES]);
             positions
@@ -496,24 +512,33 @@ mod tests {
                 })
                 .collect::<Vec<_>>()
         };
-        let still: Vec<f64> = noise.iter().map(|n| n * res).collect();
-        let gs = run(&p, &still);
-        for k in 2..still.len() {
-            let g = &p.joint[0];
-            let v = 0.4 + g.k_d * (-gs[k].velocity[0]) + g.k_p * (-still[k]) + gs[k].eps_hat[0];
+        let x: Vec<f64> = noise.iter().map(|n| n * res).collect();
+        let gs = run(&p, &x);
+        let g = &p.joint[0];
+        for k in 2..x.len() {
+            let v = 0.4 + g.k_d * (-gs[k].velocity[0]) + g.k_p * (-x[k]) + gs[k].eps_hat[0];
+            let accel = (x[k] - 2.0 * x[k - 1] + x[k - 2]) / (l * l);
+            let expected = g.mbar_stick * (v - accel);
             let increment = gs[k].command[0] - gs[k - 1].command[0];
             assert!(
-                (increment - g.mbar_stick * v).abs() < 1e-9 * v.abs().max(1.0),
-                "step {k}: {increment} against {}",
-                g.mbar_stick * v
+                (increment - expected).abs() < 1e-9 * expected.abs().max(1.0),
+                "step {k}: {increment} against {expected}"
             );
         }
         let moving: Vec<f64> = (0..12).map(|k| 4.0 * res * f64::from(k)).collect();
         let mut ge = p;
         ge.law = LawKind::Tdcge;
         let (a, b) = (run(&p, &moving), run(&ge, &moving));
+        // (The first step, from rest, is a stuck one.)
         for k in 2..moving.len() {
-            assert_eq!(a[k].command[0], b[k].command[0], "step {k}");
+            let (da, db) = (
+                a[k].command[0] - a[k - 1].command[0],
+                b[k].command[0] - b[k - 1].command[0],
+            );
+            assert!(
+                (da - db).abs() < 1e-9 * da.abs(),
+                "step {k}: {da} against {db}"
+            );
         }
     }
 

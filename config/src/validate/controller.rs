@@ -5,9 +5,8 @@ use hal::MAX_AXES;
 use super::{Check, per_axis};
 use crate::raw::{RawController, RawTrajectory};
 use crate::{
-    AxisKind, ConfigError, ControllerParams, DriveParams, JointGains, LawKind,
-    MAX_STICK_WINDOW, MAX_TDE_WATCH_WINDOW, NtsmGains, PlantModel, TdeWatch, TrajectoryKind,
-    TrajectoryParams,
+    AxisKind, ConfigError, ControllerParams, DriveParams, JointGains, LawKind, MAX_STICK_WINDOW,
+    MAX_TDE_WATCH_WINDOW, NtsmGains, PlantModel, TdeWatch, TrajectoryKind, TrajectoryParams,
 };
 
 /// The controller's clock, checked before the rest of the controller: the plant's
@@ -125,8 +124,13 @@ pub(super) fn controller(
         duration_s,
         evaluate_from_s,
     } = timing;
-    let law = LawKind::parse(&raw.law)
-        .ok_or_else(|| c.fail("controller.law", format!("{:?}", raw.law), &LawKind::allowed()))?;
+    let law = LawKind::parse(&raw.law).ok_or_else(|| {
+        c.fail(
+            "controller.law",
+            format!("{:?}", raw.law),
+            &LawKind::allowed(),
+        )
+    })?;
     let lowpass_cutoff_rad_s = match raw.lowpass_cutoff_rad_s {
         None => None,
         Some(v) => Some(c.positive("controller.lowpass_cutoff_rad_s", v)?),
@@ -179,11 +183,11 @@ pub(super) fn controller(
         };
         let resolution = drive.axis[i].encoder.resolution();
         let stick_band = match g.stick_band_counts {
-            None => 1.5,
+            None => 0.0,
             Some(b) => c.range(&key("stick_band_counts"), b, 0.0, true, 1e3)?,
         } * resolution;
         let stick_window = match g.stick_window_periods {
-            None => 8,
+            None => 3,
             Some(w) if (2..=MAX_STICK_WINDOW as u32).contains(&w) => w as usize,
             Some(w) => {
                 return Err(c.fail(
@@ -249,7 +253,13 @@ pub(super) fn controller(
             Some(w) => {
                 let hi = MAX_TDE_WATCH_WINDOW as f64 * period_s;
                 let w = c
-                    .range("controller.tde_watch_window_s", w, 10.0 * period_s, true, hi + 1e-12)
+                    .range(
+                        "controller.tde_watch_window_s",
+                        w,
+                        10.0 * period_s,
+                        true,
+                        hi + 1e-12,
+                    )
                     .map_err(|_| {
                         c.fail(
                             "controller.tde_watch_window_s",
@@ -365,7 +375,8 @@ pub(super) fn arm_bound(
             for b in 0..N {
                 let q = [waist, at(1, a), at(2, b)];
                 let norm = arm.tdc_bound(&q, &mbar);
-                if !(norm < worst) {
+                // A NaN norm (never, for a validated model) is the worst.
+                if norm.is_nan() || norm >= worst {
                     (worst, worst_q) = (norm, q);
                 }
                 let mc = arm.command_inertia(&nalgebra::Vector3::from(q));
