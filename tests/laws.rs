@@ -157,7 +157,8 @@ fn trip_of(p: &Preset) -> (controller::envelope::Trip, u64) {
     let cycles = (p.controller.duration_s / p.controller.period_s).round() as u64;
     for k in 0..cycles {
         match ctl.cycle(&NoClock) {
-            Ok(_) => {}
+            // No other trip first (a following error's would begin a controlled stop).
+            Ok(_) => assert!(ctl.trip().is_none(), "{}: {:?} first", p.name(), ctl.trip()),
             Err(RunError::Trip { trip, .. }) => return (trip, k),
             Err(e) => panic!("{}: ended by {e}, not by a trip", p.name()),
         }

@@ -126,6 +126,17 @@ impl LawKind {
         format!("one of {}", names.join(", "))
     }
 
+    /// Whether a joint's gains hold everything the law needs (what validation demands
+    /// of the law a preset names: K_GE, TDCSA's K_SA and φ, TDCNTSM's gains).
+    pub fn runs_with(self, g: &JointGains) -> bool {
+        match self {
+            Self::Tdc => true,
+            Self::Tdcsa => g.k_sa > 0.0 && g.phi > 0.0,
+            Self::Tdcge | Self::Tdcgs => g.k_ge > 0.0,
+            Self::Tdcntsm => g.ntsm.beta > 0.0 && g.ntsm.gamma > 1.0 && g.ntsm.phi > 0.0,
+        }
+    }
+
     /// Whether the law adds the gradient estimate ε̂ of eq. (18) (and needs K_GE).
     pub const fn has_gradient_estimator(self) -> bool {
         matches!(self, Self::Tdcge | Self::Tdcgs)

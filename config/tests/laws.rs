@@ -44,10 +44,15 @@ fn the_law_table_parses_every_name_it_lists_and_refuses_others_listing_them() {
     // missing where the paper gives none (the 3-DOF arm), and that refusal names them.
     for (name, _) in config::EMBEDDED {
         for law in LawKind::ALL {
+            let runs = {
+                let p = load(name, &[]).unwrap();
+                (0..p.axes()).all(|j| law.runs_with(&p.controller.joint[j]))
+            };
             match load(name, &[&format!("controller.law=\"{law}\"")]) {
-                Ok(_) => {}
+                Ok(_) => assert!(runs, "{name} runs {law}, runs_with says not"),
                 Err(e) if law == LawKind::Tdcsa && name == "faraman-at2" => {
                     assert!(e.to_string().contains("k_sa"), "{e}");
+                    assert!(!runs, "{name}: runs_with says {law} runs");
                 }
                 Err(e) => panic!("{name} under {law}: {e}"),
             }

@@ -632,6 +632,62 @@ mod tests {
         assert_eq!(trip.limit.reaction(), Reaction::SafeOutput);
     }
 
+    fn watch(window: usize, fraction: f64) -> TdeWatch {
+        let mut limit = [0.0; MAX_AXES];
+        limit[0] = 2.0;
+        TdeWatch::new(&config::TdeWatch { window, fraction }, limit, 1, 0.001)
+    }
+
+    /// The first cycle `commands` trips `w` at, if any.
+    fn first_trip(w: &mut TdeWatch, commands: impl Iterator<Item = f64>) -> Option<(u64, Trip)> {
+        for (k, u) in commands.enumerate() {
+            let mut c = [0.0; MAX_AXES];
+            c[0] = u;
+            if let Err(t) = w.check(&c, k as u64) {
+                return Some((k as u64, t));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_growing_alternation_trips_the_tde_watch_and_chattering_does_not() {
+        // (1 − M̄/M)^k with M̄ = 2.5·M: ×(−1.5) per period from 1e-3, clamped at ±2.
+        let diverging = (0..400).map(|k| (1e-3 * (-1.5f64).powi(k)).clamp(-2.0, 2.0));
+        let (k, trip) = first_trip(&mut watch(200, 0.5), diverging).expect("a trip");
+        assert_eq!((trip.limit, trip.axis), (Limit::TdeDivergence, 0));
+        // Bad from the swing past 1 (k ≈ 14), then every period: 101 of 200 at k ≈ 114.
+        assert!((110..=120).contains(&k), "tripped at {k}");
+        assert!(trip.value > 0.5 && trip.bound == 0.5, "{trip}");
+        // Chattering of a tenth of the range around a held load, for ever: never.
+        let chattering = (0..20_000).map(|k| 0.5 + if k % 2 == 0 { 0.2 } else { -0.2 });
+        assert!(first_trip(&mut watch(200, 0.5), chattering).is_none());
+        // Held at the limit: trips once more than half the window has been.
+        let held = (0..1000).map(|k| if k < 300 { 0.0 } else { 2.0 });
+        let (k, _) = first_trip(&mut watch(200, 0.5), held).expect("a trip");
+        assert_eq!(k, 300 + 100);
+        // A saturation shorter than the fraction of the window, again and again: never.
+        let bursts = (0..20_000).map(|k| if k % 400 < 90 { -2.0 } else { 0.3 });
+        assert!(first_trip(&mut watch(200, 0.5), bursts).is_none());
+    }
+
+    #[test]
+    fn the_tde_watch_forgets_on_reset_and_keeps_its_count_through_a_retune() {
+        let mut w = watch(100, 0.5);
+        assert!(first_trip(&mut w, (0..40).map(|_| 2.0)).is_none());
+        w.retune(&config::TdeWatch {
+            window: 100,
+            fraction: 0.3,
+        });
+        // 40 at the limit kept: the 31st of the window trips under the new fraction...
+        let mut c = [0.0; MAX_AXES];
+        c[0] = 2.0;
+        assert!(w.check(&c, 40).is_err());
+        // ... and after a reset the count begins again.
+        w.reset();
+        assert!(first_trip(&mut w, (0..30).map(|_| 2.0)).is_none());
+    }
+
     #[test]
     fn a_saturated_command_on_a_still_axis_is_a_stall() {
         let mut limit = [0.0; MAX_AXES];

@@ -546,12 +546,11 @@ fn run_preset(
         sessions: 1,
         ..PresetReport::default()
     };
-    let mut laws = vec!["tdc", "tdcge"];
-    if (0..axes)
-        .all(|j| preset.controller.joint[j].k_sa > 0.0 && preset.controller.joint[j].phi > 0.0)
-    {
-        laws.insert(1, "tdcsa");
-    }
+    let laws: Vec<&str> = config::LawKind::ALL
+        .into_iter()
+        .filter(|l| (0..axes).all(|j| l.runs_with(&preset.controller.joint[j])))
+        .map(config::LawKind::name)
+        .collect();
     let mut omega0 = Vec::with_capacity(axes);
     for j in 0..axes {
         let key = format!("controller.joint.{j}.natural_frequency_rad_s");
