@@ -55,6 +55,11 @@ pub enum Limit {
     /// The command has been at its limit for [`STALL_S`] while the measured position
     /// did not move: a frozen encoder, or a blocked axis.
     Stall,
+    /// The time-delay estimate diverged or limit-cycles: the command sat at its limit,
+    /// or swung across a quarter of its range against the last period's swing, in more
+    /// than `tde_watch_fraction` of the last `tde_watch_window_s` (an M̄ outside the TDC
+    /// stability bound, a feedback delay the estimate cannot take).
+    TdeDivergence,
     /// A waypoint trajectory left its path tolerance: aborted.
     PathTolerance,
     /// A waypoint trajectory did not reach its goal tolerance within `goal_time_s`.
@@ -84,6 +89,10 @@ impl Limit {
             Self::FollowingErrorInStop => "3 × following_error_max (during a controlled stop)",
             Self::FeedbackStep => "feedback_step_max",
             Self::Stall => "the command at its limit with the position still (s)",
+            Self::TdeDivergence => {
+                "tde_divergence: the command at its limit or alternating across it, \
+                 fraction of controller.tde_watch_window_s against tde_watch_fraction"
+            }
             Self::PathTolerance => "path_tolerance",
             Self::GoalTolerance => "goal_tolerance (within goal_time_s)",
             Self::SetpointTimeout => "setpoint_timeout_s (s since the last setpoint)",
@@ -102,6 +111,7 @@ impl Limit {
             | Self::FollowingErrorInStop
             | Self::FeedbackStep
             | Self::Stall
+            | Self::TdeDivergence
             | Self::NonFinitePosition
             | Self::NonFiniteReference
             | Self::NonFiniteCommand => Reaction::SafeOutput,
@@ -346,6 +356,119 @@ impl StallMonitor {
     }
 }
 
+/// Watches each axis' time-delay estimate for a divergence or a limit cycle, O(1) per
+/// cycle and allocation-free: a period is *bad* when the command is at its limit, or
+/// when it swings the other way from the last period's swing by more than a quarter of
+/// its range (|u(k) − u(k−1)| ≥ limit/2 with the sign of u(k−1) − u(k−2) reversed). An
+/// estimate outside the TDC bound grows as (1 − M̄/M)^k, alternating at the period: its
+/// swings pass a quarter of the range within tens of periods, then it bangs between
+/// the limits, every period bad. A law that tracks chatters with the encoder's
+/// quantization, swings of a few per cent of the range, and saturates briefly if at all.
+/// More than `fraction` of the last `window` periods bad trips
+/// [`Limit::TdeDivergence`]: the immediate safe output, since a controlled stop would
+/// track its profile with the same estimate. The following error would come later, if
+/// at all: a command banging between its limits averages out, the joint barely moves.
+#[derive(Debug, Clone)]
+pub struct TdeWatch {
+    limit: [f64; MAX_AXES],
+    /// The last two commands per axis, u(k−1) and u(k−2).
+    last: [[f64; 2]; MAX_AXES],
+    /// Commands seen since the start (saturates at 2): a swing needs two.
+    seen: u8,
+    /// One bit per period of the window per axis, a ring; `bad` counts its set bits.
+    bits: [[u64; TDE_WORDS]; MAX_AXES],
+    bad: [usize; MAX_AXES],
+    head: usize,
+    window: usize,
+    trip_above: usize,
+    axes: usize,
+    period_s: f64,
+}
+
+const TDE_WORDS: usize = config::MAX_TDE_WATCH_WINDOW / 64;
+
+impl TdeWatch {
+    /// `limit`: the command limit per axis.
+    pub fn new(
+        watch: &config::TdeWatch,
+        limit: [f64; MAX_AXES],
+        axes: usize,
+        period_s: f64,
+    ) -> Self {
+        let window = watch.window.clamp(1, config::MAX_TDE_WATCH_WINDOW);
+        Self {
+            limit,
+            last: [[0.0; 2]; MAX_AXES],
+            seen: 0,
+            bits: [[0; TDE_WORDS]; MAX_AXES],
+            bad: [0; MAX_AXES],
+            head: 0,
+            window,
+            trip_above: (watch.fraction * window as f64).floor() as usize,
+            axes,
+            period_s,
+        }
+    }
+
+    /// The window and fraction of a retune, the history kept where the window is the
+    /// same (else begun afresh).
+    pub fn retune(&mut self, watch: &config::TdeWatch) {
+        let fresh = Self::new(watch, self.limit, self.axes, self.period_s);
+        if fresh.window != self.window {
+            *self = fresh;
+        } else {
+            self.trip_above = fresh.trip_above;
+        }
+    }
+
+    /// Forgets the history (a new start from rest).
+    pub fn reset(&mut self) {
+        self.bits = [[0; TDE_WORDS]; MAX_AXES];
+        self.bad = [0; MAX_AXES];
+        self.seen = 0;
+        self.head = 0;
+    }
+
+    /// One cycle: the command about to be sent.
+    pub fn check(&mut self, command: &[f64; MAX_AXES], cycle: u64) -> Result<(), Trip> {
+        let slot = self.head;
+        let (word, bit) = (slot / 64, 1u64 << (slot % 64));
+        let mut tripped = None;
+        for i in 0..self.axes {
+            let u = command[i];
+            let lim = self.limit[i];
+            let [u1, u2] = self.last[i];
+            let at_limit = u.abs() >= lim * (1.0 - 1e-9);
+            let swing = u - u1;
+            let alternating = self.seen >= 2 && swing * (u1 - u2) < 0.0 && swing.abs() >= 0.5 * lim;
+            let bad = at_limit || alternating;
+            let bits = &mut self.bits[i][word];
+            if *bits & bit != 0 {
+                self.bad[i] -= 1;
+            }
+            if bad {
+                *bits |= bit;
+                self.bad[i] += 1;
+            } else {
+                *bits &= !bit;
+            }
+            self.last[i] = [u, u1];
+            if self.bad[i] > self.trip_above && tripped.is_none() {
+                tripped = Some(Trip {
+                    limit: Limit::TdeDivergence,
+                    axis: i,
+                    value: self.bad[i] as f64 / self.window as f64,
+                    bound: self.trip_above as f64 / self.window as f64,
+                    cycle,
+                });
+            }
+        }
+        self.seen = self.seen.saturating_add(1).min(2);
+        self.head = (self.head + 1) % self.window;
+        tripped.map_or(Ok(()), Err)
+    }
+}
+
 /// A controlled stop: from a reference state, each axis decelerates at its
 /// `acceleration_max` to rest and stays there. Velocity is continuous; acceleration
 /// steps to the deceleration.
@@ -507,6 +630,62 @@ mod tests {
         let trip = e.check_command(&u, &[0.0; MAX_AXES], 9).expect_err("slew");
         assert_eq!(trip.limit, Limit::CommandSlew);
         assert_eq!(trip.limit.reaction(), Reaction::SafeOutput);
+    }
+
+    fn watch(window: usize, fraction: f64) -> TdeWatch {
+        let mut limit = [0.0; MAX_AXES];
+        limit[0] = 2.0;
+        TdeWatch::new(&config::TdeWatch { window, fraction }, limit, 1, 0.001)
+    }
+
+    /// The first cycle `commands` trips `w` at, if any.
+    fn first_trip(w: &mut TdeWatch, commands: impl Iterator<Item = f64>) -> Option<(u64, Trip)> {
+        for (k, u) in commands.enumerate() {
+            let mut c = [0.0; MAX_AXES];
+            c[0] = u;
+            if let Err(t) = w.check(&c, k as u64) {
+                return Some((k as u64, t));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_growing_alternation_trips_the_tde_watch_and_chattering_does_not() {
+        // (1 − M̄/M)^k with M̄ = 2.5·M: ×(−1.5) per period from 1e-3, clamped at ±2.
+        let diverging = (0..400).map(|k| (1e-3 * (-1.5f64).powi(k)).clamp(-2.0, 2.0));
+        let (k, trip) = first_trip(&mut watch(200, 0.5), diverging).expect("a trip");
+        assert_eq!((trip.limit, trip.axis), (Limit::TdeDivergence, 0));
+        // Bad from the swing past 1 (k ≈ 14), then every period: 101 of 200 at k ≈ 114.
+        assert!((110..=120).contains(&k), "tripped at {k}");
+        assert!(trip.value > 0.5 && trip.bound == 0.5, "{trip}");
+        // Chattering of a tenth of the range around a held load, for ever: never.
+        let chattering = (0..20_000).map(|k| 0.5 + if k % 2 == 0 { 0.2 } else { -0.2 });
+        assert!(first_trip(&mut watch(200, 0.5), chattering).is_none());
+        // Held at the limit: trips once more than half the window has been.
+        let held = (0..1000).map(|k| if k < 300 { 0.0 } else { 2.0 });
+        let (k, _) = first_trip(&mut watch(200, 0.5), held).expect("a trip");
+        assert_eq!(k, 300 + 100);
+        // A saturation shorter than the fraction of the window, again and again: never.
+        let bursts = (0..20_000).map(|k| if k % 400 < 90 { -2.0 } else { 0.3 });
+        assert!(first_trip(&mut watch(200, 0.5), bursts).is_none());
+    }
+
+    #[test]
+    fn the_tde_watch_forgets_on_reset_and_keeps_its_count_through_a_retune() {
+        let mut w = watch(100, 0.5);
+        assert!(first_trip(&mut w, (0..40).map(|_| 2.0)).is_none());
+        w.retune(&config::TdeWatch {
+            window: 100,
+            fraction: 0.3,
+        });
+        // 40 at the limit kept: the 31st of the window trips under the new fraction...
+        let mut c = [0.0; MAX_AXES];
+        c[0] = 2.0;
+        assert!(w.check(&c, 40).is_err());
+        // ... and after a reset the count begins again.
+        w.reset();
+        assert!(first_trip(&mut w, (0..30).map(|_| 2.0)).is_none());
     }
 
     #[test]

@@ -143,15 +143,6 @@ pub fn waypoints(request: &GoalRequest, axes: usize) -> Result<Vec<Waypoint>, St
         .collect())
 }
 
-fn law_name(law: config::LawKind) -> &'static str {
-    match law {
-        config::LawKind::Tdc => "tdc",
-        config::LawKind::Tdcsa => "tdcsa",
-        config::LawKind::Tdcge => "tdcge",
-        config::LawKind::Tdcgs => "tdcgs",
-    }
-}
-
 /// The `status` answer: a JSON object.
 fn status_json(
     tunable: &Tunable,
@@ -165,7 +156,7 @@ fn status_json(
         "source": tunable.label(),
         "digest": tunable.digest(),
         "sets": tunable.sets(),
-        "law": law_name(p.controller.law),
+        "law": p.controller.law.name(),
         "drive": serving.drive,
         "uptime_s": serving.started.elapsed().as_secs_f64(),
         "goals_open": goals.len(),
