@@ -334,13 +334,86 @@ pub struct PlantParams {
     pub model: PlantModel,
     pub substep_s: f64,
     pub seed: u64,
-    pub noise_counts: f64,
+    /// Position noise before quantization per axis, counts rms.
+    pub noise_counts: [f64; MAX_AXES],
     pub initial_position: [f64; MAX_AXES],
     /// How long the simulated drive's enable takes, s.
     pub enable_delay_s: f64,
     pub friction: [FrictionParams; MAX_AXES],
     /// Faults the simulated drive injects on a schedule (`[[plant.fault]]`).
     pub faults: FaultSchedule,
+    /// Per axis, how the simulated hardware departs from the ideal plant
+    /// (`[plant.encoder]`, `[plant.drive]`, `[plant.transmission]`,
+    /// `plant.friction_spread`); [`AxisRealism::IDEAL`] on every axis by default.
+    pub realism: [AxisRealism; MAX_AXES],
+}
+
+/// Most whole periods of command or feedback latency a simulated drive holds.
+pub const MAX_LATENCY_PERIODS: usize = 8;
+
+/// One axis' departures from the ideal plant, validated. Every element is off at its
+/// [`Self::IDEAL`] value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisRealism {
+    /// Cyclic encoder error: amplitude and period, counts.
+    pub cyclic_counts: f64,
+    pub cyclic_period_counts: f64,
+    /// Whole periods a command waits before it acts (at most [`MAX_LATENCY_PERIODS`]).
+    pub command_latency: usize,
+    /// Whole periods by which the counts answered are old.
+    pub feedback_latency: usize,
+    /// Current-loop bandwidth, Hz (0: none).
+    pub current_bandwidth_hz: f64,
+    /// Torque ripple, a fraction of the command, and cogging, command-side force or
+    /// torque at the motor (N·m or N), on one spatial harmonic.
+    pub ripple_fraction: f64,
+    pub cogging: f64,
+    /// The ripple's period in joint units (rad at the joint or m); 0 when neither ripple
+    /// nor cogging is set.
+    pub ripple_period: f64,
+    /// DAC resolution, bits (0: exact), over ± `dac_range`, command unit.
+    pub dac_bits: u32,
+    pub dac_range: f64,
+    /// Two-mass transmission: stiffness (0: rigid), N·m/rad, damping, N·m·s/rad, and
+    /// the whole backlash band, rad, all at the joint side.
+    pub stiffness: f64,
+    pub damping: f64,
+    pub backlash: f64,
+    /// The fraction of the friction acting on the motor side.
+    pub motor_friction_fraction: f64,
+    /// Half width of the friction's seeded spread per run, a fraction.
+    pub friction_spread: f64,
+}
+
+impl AxisRealism {
+    /// The ideal axis: every element off.
+    pub const IDEAL: Self = Self {
+        cyclic_counts: 0.0,
+        cyclic_period_counts: 4.0,
+        command_latency: 0,
+        feedback_latency: 0,
+        current_bandwidth_hz: 0.0,
+        ripple_fraction: 0.0,
+        cogging: 0.0,
+        ripple_period: 0.0,
+        dac_bits: 0,
+        dac_range: 0.0,
+        stiffness: 0.0,
+        damping: 0.0,
+        backlash: 0.0,
+        motor_friction_fraction: 0.0,
+        friction_spread: 0.0,
+    };
+
+    /// Whether the transmission is compliant (a two-mass joint).
+    pub fn two_mass(&self) -> bool {
+        self.stiffness > 0.0
+    }
+
+    /// Whether there is ripple or cogging.
+    pub fn ripple(&self) -> bool {
+        self.ripple_fraction != 0.0 || self.cogging != 0.0
+    }
 }
 
 /// Most faults one preset schedules.

@@ -203,9 +203,10 @@ pub struct RawPlant {
     /// Seed of the sensor noise.
     #[serde(default)]
     pub seed: u64,
-    /// Standard deviation of position noise before quantization, in counts.
+    /// Standard deviation of position noise before quantization, counts rms: one value
+    /// for every axis or one per axis.
     #[serde(default)]
-    pub noise_counts: f64,
+    pub noise_counts: PerAxis,
     /// Initial joint positions, rad or m (default: the trajectory's start).
     pub initial_position: Option<Vec<f64>>,
     /// How long the simulated drive's enable takes, s (as a power stage charging);
@@ -216,10 +217,98 @@ pub struct RawPlant {
     pub jtm10: Option<RawJtm10>,
     pub rrr_arm: Option<RawRrrArm>,
     pub friction: Vec<RawFriction>,
+    /// The seeded spread of every axis' friction per run, a fraction: each axis' dry
+    /// levels (Coulomb and stiction together) and its viscous coefficient are each
+    /// scaled by a factor drawn uniformly in [1 − spread, 1 + spread] from `seed`
+    /// (default 0: the table's values exactly).
+    #[serde(default)]
+    pub friction_spread: PerAxis,
+    /// The encoder's departures from an ideal count (default: none).
+    #[serde(default)]
+    pub encoder: RawEncoderRealism,
+    /// The simulated drive's departures from an ideal actuator (default: none).
+    #[serde(default)]
+    pub drive: RawDriveRealism,
+    /// A compliant transmission between motor and link (default: rigid).
+    #[serde(default)]
+    pub transmission: RawTransmission,
     /// Faults the simulated drive injects on a schedule (tests and drills); none by
     /// default.
     #[serde(default)]
     pub fault: Vec<RawFault>,
+}
+
+/// One value for every axis, or a list of one value per axis.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(untagged)]
+pub enum PerAxis {
+    All(f64),
+    Each(Vec<f64>),
+}
+
+impl Default for PerAxis {
+    fn default() -> Self {
+        Self::All(0.0)
+    }
+}
+
+/// `[plant.encoder]`: what the encoder adds to the true position before it counts.
+/// Every key takes one value for every axis or a list of one per axis.
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawEncoderRealism {
+    /// Amplitude of the cyclic (interpolation) error, counts (default 0: none).
+    pub cyclic_counts: Option<PerAxis>,
+    /// Its period, counts (default 4: once per line of an encoder read in quadrature;
+    /// harmonic h per motor revolution of an N-line encoder: 4·N/h).
+    pub cyclic_period_counts: Option<PerAxis>,
+}
+
+/// `[plant.drive]`: the drive between the command and the motor, and the feedback's
+/// way back. Every key takes one value for every axis or a list of one per axis.
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDriveRealism {
+    /// Whole control periods between a command's arrival and the motor's torque from it
+    /// (default 0), at most 8.
+    pub command_latency_periods: Option<PerAxis>,
+    /// Whole control periods by which the counts answered are old (default 0), at
+    /// most 8: the drive answers with the position of that many periods ago.
+    pub feedback_latency_periods: Option<PerAxis>,
+    /// The current (torque) loop as a first-order lag of this bandwidth, Hz (default 0:
+    /// none, the torque follows the command at once).
+    pub current_bandwidth_hz: Option<PerAxis>,
+    /// Torque ripple, a fraction of the command (default 0).
+    pub ripple_fraction: Option<PerAxis>,
+    /// Cogging, N·m at the motor (N for a linear motor), amplitude (default 0).
+    pub cogging: Option<PerAxis>,
+    /// Rotary axes: ripple and cogging cycles per motor revolution (the slot harmonic).
+    pub ripple_per_rev: Option<PerAxis>,
+    /// Linear axes: the spatial period of ripple and cogging, m (the slot pitch).
+    pub ripple_pitch_m: Option<PerAxis>,
+    /// Voltage drives: the DAC's resolution, bits (default 0: exact), over
+    /// ±`dac_range_v`.
+    pub dac_bits: Option<PerAxis>,
+    /// Voltage drives: the DAC's full scale, ± V at the motor.
+    pub dac_range_v: Option<PerAxis>,
+}
+
+/// `[plant.transmission]` (model "rrr-arm"): a two-mass joint, the motor's rotor and the
+/// link coupled by the gear's stiffness, damping and backlash; the encoder on the motor.
+/// Every key takes one value for every axis or a list of one per axis.
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTransmission {
+    /// Torsional stiffness of the gear at the joint (output) side, N·m/rad (default 0:
+    /// rigid).
+    pub stiffness_n_m_per_rad: Option<PerAxis>,
+    /// Its damping at the joint side, N·m·s/rad (default 0).
+    pub damping_n_m_s_per_rad: Option<PerAxis>,
+    /// Backlash, the whole dead band at the joint side, rad (default 0).
+    pub backlash_rad: Option<PerAxis>,
+    /// The fraction of the axis' `[[plant.friction]]` that acts on the motor side, in
+    /// [0, 1] (default 0: all on the link).
+    pub motor_friction_fraction: Option<PerAxis>,
 }
 
 /// `[[plant.fault]]`: one fault the simulated drive injects, at a drive time or cycle.

@@ -379,6 +379,36 @@ pub fn spd_inverse(a: &M3) -> Option<M3> {
     Some(inv_l.tr_mul(&inv_l))
 }
 
+/// A compliant gear per joint (a two-mass joint): the rotor, reflected to the joint as
+/// g²·J_m, is coupled to the link through a spring of `stiffness`, a damper of
+/// `damping` and a dead band of `2·half_backlash`, all at the joint side. A joint with
+/// zero stiffness is rigid (its rotor stays in the link's mass matrix).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transmission {
+    pub stiffness: [f64; ARM_JOINTS],
+    pub damping: [f64; ARM_JOINTS],
+    pub half_backlash: [f64; ARM_JOINTS],
+    /// The friction acting on the rotor, at the joint side (the rest acts on the link).
+    pub motor_friction: [FrictionParams; ARM_JOINTS],
+}
+
+impl Transmission {
+    /// The torque the gear passes from motor to link, at the joint side, for the
+    /// deflection `delta = θ_m − θ` and its rate: zero inside the backlash band, else
+    /// spring and damper on the deflection beyond it.
+    pub fn torque(&self, i: usize, delta: f64, rate: f64) -> f64 {
+        let hb = self.half_backlash[i];
+        let beyond = if delta > hb {
+            delta - hb
+        } else if delta < -hb {
+            delta + hb
+        } else {
+            return 0.0;
+        };
+        self.stiffness[i] * beyond + self.damping[i] * rate
+    }
+}
+
 /// The arm in motion: model, friction and state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Arm {
@@ -390,6 +420,12 @@ pub struct Arm {
     pub velocity: V3,
     /// Friction impulses of the last step (warm start of the solver), N·m·s.
     impulse: V3,
+    /// The compliant gears, if any.
+    transmission: Option<Transmission>,
+    /// The rotors' angles and velocities in joint units (motor angle / gear), where a
+    /// joint is compliant; equal to the link's where it is rigid.
+    pub motor_position: V3,
+    pub motor_velocity: V3,
 }
 
 impl Arm {
@@ -405,11 +441,45 @@ impl Arm {
             position: V3::from(position),
             velocity: V3::zeros(),
             impulse: V3::zeros(),
+            transmission: None,
+            motor_position: V3::from(position),
+            motor_velocity: V3::zeros(),
         })
+    }
+
+    /// Makes the joints with a stiffness compliant (two-mass), each rotor placed where
+    /// its gear holds the link's gravity at rest; `friction` of the link is kept and
+    /// the transmission's `motor_friction` acts on the rotors.
+    pub fn with_transmission(mut self, t: Transmission) -> Self {
+        let g = self
+            .model
+            .gravity_torque(&self.model.kinematics(&self.position));
+        for i in 0..ARM_JOINTS {
+            let k = t.stiffness[i];
+            if k > 0.0 {
+                let hb = t.half_backlash[i].copysign(g[i]);
+                self.motor_position[i] = self.position[i] + g[i] / k + hb;
+            }
+        }
+        self.transmission = Some(t);
+        self
+    }
+
+    /// The angles the motor encoders see, in joint units (rad at the joint).
+    pub fn encoder_position(&self) -> V3 {
+        if self.transmission.is_some() {
+            self.motor_position
+        } else {
+            self.position
+        }
     }
 
     pub fn model(&self) -> &ArmModel {
         &self.model
+    }
+
+    pub fn friction(&self, joint: usize) -> Option<FrictionParams> {
+        self.friction.get(joint).copied()
     }
 
     pub fn friction_mut(&mut self, joint: usize) -> Option<&mut FrictionParams> {
@@ -433,8 +503,33 @@ impl Arm {
     pub fn step(&mut self, motor_torque: &[f64; ARM_JOINTS], h: f64) {
         let m = &self.model;
         let kin = m.kinematics(&self.position);
-        let mass = m.mass_matrix(&kin);
-        let tau = m.gear.component_mul(&V3::from(*motor_torque));
+        let mut mass = m.mass_matrix(&kin);
+        let mut tau = m.gear.component_mul(&V3::from(*motor_torque));
+        if let Some(t) = &self.transmission {
+            // Two-mass joints: the rotor moves on its own (friction implicit, the gear's
+            // torque explicit), and the link feels only the gear's torque.
+            for i in 0..ARM_JOINTS {
+                if t.stiffness[i] == 0.0 {
+                    self.motor_position[i] = self.position[i];
+                    self.motor_velocity[i] = self.velocity[i];
+                    continue;
+                }
+                let delta = self.motor_position[i] - self.position[i];
+                let rate = self.motor_velocity[i] - self.velocity[i];
+                let gear = t.torque(i, delta, rate);
+                let rotor = m.rotor[i];
+                self.motor_velocity[i] = friction::step_velocity(
+                    &t.motor_friction[i],
+                    rotor,
+                    self.motor_velocity[i],
+                    tau[i] - gear,
+                    h,
+                );
+                self.motor_position[i] += h * self.motor_velocity[i];
+                mass[(i, i)] -= rotor;
+                tau[i] = gear;
+            }
+        }
         let rhs = mass * self.velocity + h * (tau - m.bias(&kin, &self.velocity));
         let mut a = mass;
         let mut cap = V3::zeros();

@@ -16,16 +16,20 @@
 pub mod arm;
 pub mod friction;
 pub mod one_dof;
+pub mod realism;
 
-use config::{ARM_JOINTS, FaultKind, FaultSchedule, FrictionParams, PlantModel, Preset};
+use config::{
+    ARM_JOINTS, AxisRealism, FaultKind, FaultSchedule, FrictionParams, PlantModel, Preset,
+};
 use hal::message::{DeviceErrorKind, Faults};
 use hal::{Activation, DeviceError, DriveConfig, DriveDevice, EncoderSpec, MAX_AXES, Written};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
-use arm::Arm;
+use arm::{Arm, Transmission};
 use one_dof::OneDof;
+use realism::{CurrentLoop, Delay, Ripple};
 
 /// Which dynamics a [`SimPlant`] integrates.
 #[derive(Debug, Clone)]
@@ -43,7 +47,7 @@ pub struct SimPlant {
     encoder: [EncoderSpec; MAX_AXES],
     limit: [f64; MAX_AXES],
     substep_s: f64,
-    noise_counts: f64,
+    noise_counts: [f64; MAX_AXES],
     rng: Pcg64Mcg,
     time_s: f64,
     /// Drive time the world has been integrated to, ns.
@@ -63,6 +67,19 @@ pub struct SimPlant {
     enable_delay_ns: u64,
     /// Drive time the enable under way began.
     enable_began_ns: Option<u64>,
+    /// Per axis, how the simulated hardware departs from the ideal (all off by
+    /// default; see [`realism`]).
+    realism: [AxisRealism; MAX_AXES],
+    /// Whether any axis has a current loop or ripple: then the torque is worked out
+    /// per substep, else once per period as for the ideal plant.
+    per_substep: bool,
+    current_loop: [CurrentLoop; MAX_AXES],
+    ripple: [Ripple; MAX_AXES],
+    /// Commands waiting out their latency, and counts aged by the feedback's.
+    command_delay: [Delay<f64>; MAX_AXES],
+    feedback_delay: [Delay<u32>; MAX_AXES],
+    /// Whether the feedback delay holds counts of this session yet.
+    feedback_primed: bool,
 }
 
 /// Why a preset cannot be simulated.
@@ -94,21 +111,59 @@ impl SimPlant {
     pub fn from_preset(preset: &Preset) -> Result<Self, UnsupportedModel> {
         let p = &preset.plant;
         let axes = preset.axes();
+        let friction = realism::spread_friction(&p.friction, &p.realism, axes, p.seed);
         let dynamics = match p.model {
             PlantModel::RrrArm { .. } => {
-                let mut friction = [FrictionParams::NONE; ARM_JOINTS];
                 let mut position = [0.0; ARM_JOINTS];
-                friction.copy_from_slice(&p.friction[..ARM_JOINTS]);
                 position.copy_from_slice(&p.initial_position[..ARM_JOINTS]);
-                Dynamics::Arm(Box::new(
-                    Arm::new(&p.model, friction, position).ok_or(UnsupportedModel)?,
-                ))
+                let r = &p.realism;
+                let mut link = [FrictionParams::NONE; ARM_JOINTS];
+                link.copy_from_slice(&friction[..ARM_JOINTS]);
+                let mut arm = Arm::new(&p.model, link, position).ok_or(UnsupportedModel)?;
+                if r[..ARM_JOINTS].iter().any(AxisRealism::two_mass) {
+                    let mut t = Transmission {
+                        stiffness: [0.0; ARM_JOINTS],
+                        damping: [0.0; ARM_JOINTS],
+                        half_backlash: [0.0; ARM_JOINTS],
+                        motor_friction: [FrictionParams::NONE; ARM_JOINTS],
+                    };
+                    for i in 0..ARM_JOINTS {
+                        t.stiffness[i] = r[i].stiffness;
+                        t.damping[i] = r[i].damping;
+                        t.half_backlash[i] = 0.5 * r[i].backlash;
+                        let (motor, link) =
+                            realism::split_friction(&friction[i], r[i].motor_friction_fraction);
+                        t.motor_friction[i] = motor;
+                        if let Some(f) = arm.friction_mut(i) {
+                            *f = link;
+                        }
+                    }
+                    arm = arm.with_transmission(t);
+                }
+                Dynamics::Arm(Box::new(arm))
             }
             _ => Dynamics::OneDof(
-                OneDof::new(&p.model, p.friction[0], p.initial_position[0])
+                OneDof::new(&p.model, friction[0], p.initial_position[0])
                     .ok_or(UnsupportedModel)?,
             ),
         };
+        // The command that makes a force of one at the motor (cogging is a force).
+        let per_newton = match &dynamics {
+            Dynamics::OneDof(d) => 1.0 / d.input_gain(),
+            Dynamics::Arm(_) => 1.0,
+        };
+        let mut current_loop = [CurrentLoop::OFF; MAX_AXES];
+        let mut ripple = [Ripple::OFF; MAX_AXES];
+        let mut command_delay = [Delay::new(0, 0.0); MAX_AXES];
+        let mut feedback_delay = [Delay::new(0, 0); MAX_AXES];
+        for i in 0..axes {
+            let r = &p.realism[i];
+            current_loop[i] = CurrentLoop::new(r.current_bandwidth_hz, p.substep_s);
+            ripple[i] = Ripple::new(r, per_newton);
+            command_delay[i] = Delay::new(r.command_latency, 0.0);
+            feedback_delay[i] = Delay::new(r.feedback_latency, 0);
+        }
+        let per_substep = (0..axes).any(|i| current_loop[i].on() || ripple[i].on());
         let mut encoder = [EncoderSpec::linear(1.0); MAX_AXES];
         let mut limit = [0.0; MAX_AXES];
         for i in 0..axes {
@@ -131,7 +186,33 @@ impl SimPlant {
             reset_at_ns: 0,
             enable_delay_ns: (p.enable_delay_s * 1e9).round() as u64,
             enable_began_ns: None,
+            realism: p.realism,
+            per_substep,
+            current_loop,
+            ripple,
+            command_delay,
+            feedback_delay,
+            feedback_primed: false,
         })
+    }
+
+    /// The positions the encoders see (rad or m at the joint): the motor side of a
+    /// compliant transmission, else the joint.
+    pub fn encoder_position(&self, out: &mut [f64]) {
+        match &self.dynamics {
+            Dynamics::OneDof(d) => out[0] = d.position,
+            Dynamics::Arm(a) => out[..ARM_JOINTS].copy_from_slice(a.encoder_position().as_slice()),
+        }
+    }
+
+    /// The friction of one joint this run (after the preset's seeded spread), at the
+    /// link side; `None` past the last axis.
+    pub fn friction(&self, axis: usize) -> Option<FrictionParams> {
+        match &self.dynamics {
+            Dynamics::OneDof(d) if axis == 0 => Some(d.friction()),
+            Dynamics::OneDof(_) => None,
+            Dynamics::Arm(a) => a.friction(axis),
+        }
     }
 
     /// True joint positions (rad or m), for tests and reports; not what the drive sends.
@@ -258,21 +339,55 @@ impl SimPlant {
                 u[f.axis] += value;
             }
         }
-        match &mut self.dynamics {
-            Dynamics::OneDof(d) => {
-                for _ in 0..steps {
-                    d.step(u[0], h);
+        if self.per_substep {
+            self.run_realistic(steps, h, &u);
+        } else {
+            match &mut self.dynamics {
+                Dynamics::OneDof(d) => {
+                    for _ in 0..steps {
+                        d.step(u[0], h);
+                    }
                 }
-            }
-            Dynamics::Arm(a) => {
-                let mut torque = [0.0; ARM_JOINTS];
-                torque.copy_from_slice(&u[..ARM_JOINTS]);
-                for _ in 0..steps {
-                    a.step(&torque, h);
+                Dynamics::Arm(a) => {
+                    let mut torque = [0.0; ARM_JOINTS];
+                    torque.copy_from_slice(&u[..ARM_JOINTS]);
+                    for _ in 0..steps {
+                        a.step(&torque, h);
+                    }
                 }
             }
         }
         self.time_s += steps as f64 * h;
+    }
+
+    /// The substeps of [`Self::run_to`] with a current loop or ripple somewhere: the
+    /// torque the motor makes is worked out before every substep. `u` holds the drive's
+    /// output plus any disturbance; the disturbance (`u − output`) bypasses the drive.
+    fn run_realistic(&mut self, steps: u64, h: f64, u: &[f64; MAX_AXES]) {
+        let mut x = [0.0; MAX_AXES];
+        for _ in 0..steps {
+            self.encoder_position(&mut x);
+            let mut torque = [0.0; ARM_JOINTS];
+            for i in 0..self.axes {
+                let made = self.current_loop[i].follow(self.output[i]);
+                torque[i] = self.ripple[i].apply(made, x[i]) + (u[i] - self.output[i]);
+            }
+            match &mut self.dynamics {
+                Dynamics::OneDof(d) => d.step(torque[0], h),
+                Dynamics::Arm(a) => a.step(&torque, h),
+            }
+        }
+    }
+}
+
+impl SimPlant {
+    /// The drive's own state, back to rest: the commands in flight and the current
+    /// loop's torque (a disabled or stopped drive makes none at once).
+    fn clear_drive_state(&mut self) {
+        for i in 0..self.axes {
+            self.command_delay[i].fill(0.0);
+            self.current_loop[i].reset();
+        }
     }
 }
 
@@ -288,6 +403,8 @@ impl DriveDevice for SimPlant {
         self.output = [0.0; MAX_AXES];
         self.reset_at_ns = self.time_ns;
         self.enable_began_ns = None;
+        self.clear_drive_state();
+        self.feedback_primed = false;
         Ok(())
     }
 
@@ -307,6 +424,7 @@ impl DriveDevice for SimPlant {
     fn deactivate(&mut self) -> Result<(), DeviceError> {
         self.output = [0.0; MAX_AXES];
         self.enable_began_ns = None;
+        self.clear_drive_state();
         Ok(())
     }
 
@@ -314,14 +432,22 @@ impl DriveDevice for SimPlant {
         self.run_to(at_ns);
         self.output = [0.0; MAX_AXES];
         self.enable_began_ns = None;
+        self.clear_drive_state();
     }
 
     fn write(&mut self, output: &[f64], at_ns: u64) -> Result<Written, DeviceError> {
         self.run_to(at_ns);
         let mut limited = false;
         for i in 0..self.axes {
-            self.output[i] = output[i].clamp(-self.limit[i], self.limit[i]);
-            limited |= self.output[i] != output[i];
+            let held = output[i].clamp(-self.limit[i], self.limit[i]);
+            limited |= held != output[i];
+            let r = &self.realism[i];
+            let converted = if r.dac_bits > 0 {
+                realism::dac(held, r.dac_bits, r.dac_range)
+            } else {
+                held
+            };
+            self.output[i] = self.command_delay[i].pass(converted);
         }
         Ok(Written { limited })
     }
@@ -339,13 +465,17 @@ impl DriveDevice for SimPlant {
             }
         }
         let mut x = [0.0; MAX_AXES];
-        self.position(&mut x);
+        self.encoder_position(&mut x);
         for i in 0..self.axes {
             let spec = self.encoder[i];
             let mut xi = x[i];
-            if self.noise_counts > 0.0 {
+            let r = &self.realism[i];
+            if r.cyclic_counts > 0.0 {
+                xi += realism::cyclic_error(&spec, xi, r.cyclic_counts, r.cyclic_period_counts);
+            }
+            if self.noise_counts[i] > 0.0 {
                 let n: f64 = StandardNormal.sample(&mut self.rng);
-                xi += n * self.noise_counts * spec.resolution();
+                xi += n * self.noise_counts[i] * spec.resolution();
             }
             let mut jump = 0i64;
             let mut frozen = false;
@@ -372,7 +502,12 @@ impl DriveDevice for SimPlant {
                     raw
                 }
             };
+            if !self.feedback_primed {
+                self.feedback_delay[i].fill(counts[i]);
+            }
+            counts[i] = self.feedback_delay[i].pass(counts[i]);
         }
+        self.feedback_primed = true;
         Ok(())
     }
 }

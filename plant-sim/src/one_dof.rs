@@ -70,6 +70,15 @@ impl OneDof {
         self.position += h * self.velocity;
     }
 
+    /// Force (or torque) per unit of command: K_T/R_i for the JTM10, 1 for the arm.
+    pub fn input_gain(&self) -> f64 {
+        self.input_gain
+    }
+
+    pub fn friction(&self) -> FrictionParams {
+        self.friction
+    }
+
     pub fn friction_mut(&mut self) -> &mut FrictionParams {
         &mut self.friction
     }

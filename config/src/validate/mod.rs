@@ -102,7 +102,7 @@ pub fn validate(raw: &RawPreset, file: &str) -> Result<Preset, ConfigError> {
             model,
             stepping,
             initial_position,
-            axes,
+            &drive,
             timing.period_s,
         )?,
         runtime: crate::runtime::validate(&raw.runtime, file)?,

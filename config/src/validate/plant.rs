@@ -3,9 +3,10 @@
 use hal::{CommandMode, MAX_AXES};
 
 use super::{Check, per_axis};
-use crate::raw::{RawFriction, RawPlant, RawPreset};
+use crate::raw::{PerAxis, RawFriction, RawPlant, RawPreset};
 use crate::{
-    AxisKind, AxisParams, ConfigError, DriveParams, FrictionParams, PlantModel, PlantParams,
+    AxisKind, AxisParams, AxisRealism, ConfigError, DriveParams, FrictionParams,
+    MAX_LATENCY_PERIODS, PlantModel, PlantParams,
 };
 
 /// The plant model, checked against the drive it is wired to (number and kind of axes,
@@ -77,7 +78,7 @@ pub(super) fn model(
 /// How the plant is stepped and disturbed: substep, noise and friction, checked.
 pub(super) struct Stepping {
     substep_s: f64,
-    noise_counts: f64,
+    noise_counts: [f64; MAX_AXES],
     friction: [FrictionParams; MAX_AXES],
 }
 
@@ -98,7 +99,13 @@ pub(super) fn stepping(
             &format!("must divide controller.period_s = {period_s} into a whole number of steps"),
         ));
     }
-    let noise_counts = c.range("plant.noise_counts", p.noise_counts, 0.0, true, 1e6)?;
+    let noise_counts = values(
+        c,
+        "plant.noise_counts",
+        Some(&p.noise_counts),
+        axes,
+        Bounds::new(0.0, true, 1e6),
+    )?;
     if p.friction.len() != axes {
         return Err(c.fail(
             "plant.friction",
@@ -140,9 +147,10 @@ pub(super) fn params(
     model: PlantModel,
     stepping: Stepping,
     initial_position: [f64; MAX_AXES],
-    axes: usize,
+    drive: &DriveParams,
     period_s: f64,
 ) -> Result<PlantParams, ConfigError> {
+    let axes = drive.axes;
     Ok(PlantParams {
         model,
         substep_s: stepping.substep_s,
@@ -152,7 +160,349 @@ pub(super) fn params(
         enable_delay_s: c.range("plant.enable_delay_s", p.enable_delay_s, 0.0, true, 60.0)?,
         friction: stepping.friction,
         faults: faults(c, &p.fault, axes, period_s)?,
+        realism: realism(c, p, &model, drive)?,
     })
+}
+
+/// A per-axis key's allowed range: finite, above `lo` (or at it when `lo_inclusive`),
+/// below `hi`.
+#[derive(Clone, Copy)]
+struct Bounds {
+    lo: f64,
+    lo_inclusive: bool,
+    hi: f64,
+}
+
+impl Bounds {
+    const fn new(lo: f64, lo_inclusive: bool, hi: f64) -> Self {
+        Self {
+            lo,
+            lo_inclusive,
+            hi,
+        }
+    }
+}
+
+/// One value for every axis or one per axis, each checked; `default` where absent.
+fn values_or(
+    c: &Check<'_>,
+    key: &str,
+    v: Option<&PerAxis>,
+    axes: usize,
+    default: f64,
+    b: Bounds,
+) -> Result<[f64; MAX_AXES], ConfigError> {
+    let mut out = [default; MAX_AXES];
+    match v {
+        None => {}
+        Some(PerAxis::All(x)) => {
+            let x = c.range(key, *x, b.lo, b.lo_inclusive, b.hi)?;
+            out[..axes].fill(x);
+        }
+        Some(PerAxis::Each(list)) => {
+            if list.len() != axes {
+                return Err(c.fail(
+                    key,
+                    format!("{list:?}"),
+                    &format!("one value for every axis, or a list of one per axis ({axes})"),
+                ));
+            }
+            for (i, x) in list.iter().enumerate() {
+                out[i] = c.range(&format!("{key}[{i}]"), *x, b.lo, b.lo_inclusive, b.hi)?;
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn values(
+    c: &Check<'_>,
+    key: &str,
+    v: Option<&PerAxis>,
+    axes: usize,
+    b: Bounds,
+) -> Result<[f64; MAX_AXES], ConfigError> {
+    values_or(c, key, v, axes, 0.0, b)
+}
+
+/// Whole numbers from 0 to `max`, one for every axis or one per axis.
+fn whole(
+    c: &Check<'_>,
+    key: &str,
+    v: Option<&PerAxis>,
+    axes: usize,
+    max: u32,
+) -> Result<[u32; MAX_AXES], ConfigError> {
+    let allowed = format!("must be a whole number from 0 to {max}");
+    let x = values(
+        c,
+        key,
+        v,
+        axes,
+        Bounds::new(0.0, true, f64::from(max) + 0.5),
+    )
+    .map_err(|e| match e {
+        ConfigError::Invalid { key, value, .. } => c.fail(&key, value, &allowed),
+        e => e,
+    })?;
+    let mut out = [0; MAX_AXES];
+    for i in 0..axes {
+        if x[i].fract() != 0.0 {
+            let k = match v {
+                Some(PerAxis::Each(_)) => format!("{key}[{i}]"),
+                _ => key.to_owned(),
+            };
+            return Err(c.fail(&k, x[i], &allowed));
+        }
+        out[i] = x[i] as u32;
+    }
+    Ok(out)
+}
+
+/// The per-axis key name for axis `i` as the preset wrote it.
+fn axis_key(key: &str, v: Option<&PerAxis>, i: usize) -> String {
+    match v {
+        Some(PerAxis::Each(_)) => format!("{key}[{i}]"),
+        _ => key.to_owned(),
+    }
+}
+
+/// `[plant.encoder]`, `[plant.drive]`, `[plant.transmission]` and
+/// `plant.friction_spread`: each element off unless its key is set.
+fn realism(
+    c: &Check<'_>,
+    p: &RawPlant,
+    model: &PlantModel,
+    drive: &DriveParams,
+) -> Result<[AxisRealism; MAX_AXES], ConfigError> {
+    let axes = drive.axes;
+    let (e, d, t) = (&p.encoder, &p.drive, &p.transmission);
+    let unit = Bounds::new(0.0, true, 1.0);
+    let spread = values(
+        c,
+        "plant.friction_spread",
+        Some(&p.friction_spread),
+        axes,
+        unit,
+    )?;
+    let cyclic = values(
+        c,
+        "plant.encoder.cyclic_counts",
+        e.cyclic_counts.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1e3),
+    )?;
+    let cyclic_period = values_or(
+        c,
+        "plant.encoder.cyclic_period_counts",
+        e.cyclic_period_counts.as_ref(),
+        axes,
+        4.0,
+        Bounds::new(0.0, false, 1e9),
+    )?;
+    let max_latency = MAX_LATENCY_PERIODS as u32;
+    let command_latency = whole(
+        c,
+        "plant.drive.command_latency_periods",
+        d.command_latency_periods.as_ref(),
+        axes,
+        max_latency,
+    )?;
+    let feedback_latency = whole(
+        c,
+        "plant.drive.feedback_latency_periods",
+        d.feedback_latency_periods.as_ref(),
+        axes,
+        max_latency,
+    )?;
+    let bandwidth = values(
+        c,
+        "plant.drive.current_bandwidth_hz",
+        d.current_bandwidth_hz.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1e6),
+    )?;
+    let ripple = values(
+        c,
+        "plant.drive.ripple_fraction",
+        d.ripple_fraction.as_ref(),
+        axes,
+        unit,
+    )?;
+    let cogging = values(
+        c,
+        "plant.drive.cogging",
+        d.cogging.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1e6),
+    )?;
+    let per_rev = values(
+        c,
+        "plant.drive.ripple_per_rev",
+        d.ripple_per_rev.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1e4),
+    )?;
+    let pitch = values(
+        c,
+        "plant.drive.ripple_pitch_m",
+        d.ripple_pitch_m.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 10.0),
+    )?;
+    let dac_bits = whole(c, "plant.drive.dac_bits", d.dac_bits.as_ref(), axes, 32)?;
+    let dac_range = values(
+        c,
+        "plant.drive.dac_range_v",
+        d.dac_range_v.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1e4),
+    )?;
+    let stiffness = values(
+        c,
+        "plant.transmission.stiffness_n_m_per_rad",
+        t.stiffness_n_m_per_rad.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1e9),
+    )?;
+    let damping = values(
+        c,
+        "plant.transmission.damping_n_m_s_per_rad",
+        t.damping_n_m_s_per_rad.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1e6),
+    )?;
+    let backlash = values(
+        c,
+        "plant.transmission.backlash_rad",
+        t.backlash_rad.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 0.1),
+    )?;
+    let motor_fraction = values(
+        c,
+        "plant.transmission.motor_friction_fraction",
+        t.motor_friction_fraction.as_ref(),
+        axes,
+        Bounds::new(0.0, true, 1.0 + f64::EPSILON),
+    )?;
+    let arm = matches!(model, PlantModel::RrrArm { .. });
+    let mut out = [AxisRealism::IDEAL; MAX_AXES];
+    for i in 0..axes {
+        let kind = drive.axis[i].kind;
+        // The ripple's spatial period, from the harmonic the axis' kind takes.
+        let wants_ripple = ripple[i] > 0.0 || cogging[i] > 0.0;
+        let ripple_period = match kind {
+            AxisKind::Rotary => {
+                let key = axis_key("plant.drive.ripple_per_rev", d.ripple_per_rev.as_ref(), i);
+                if pitch[i] > 0.0 {
+                    return Err(c.fail(
+                        &axis_key("plant.drive.ripple_pitch_m", d.ripple_pitch_m.as_ref(), i),
+                        pitch[i],
+                        "a rotary axis takes plant.drive.ripple_per_rev",
+                    ));
+                }
+                if wants_ripple && per_rev[i] == 0.0 {
+                    return Err(c.fail(
+                        &key,
+                        "missing",
+                        "ripple or cogging on a rotary axis needs its cycles per motor                          revolution (> 0)",
+                    ));
+                }
+                let gear = drive.axis[i].wire.gear_ratio;
+                if per_rev[i] > 0.0 {
+                    std::f64::consts::TAU / (gear * per_rev[i])
+                } else {
+                    0.0
+                }
+            }
+            AxisKind::Linear => {
+                let key = axis_key("plant.drive.ripple_pitch_m", d.ripple_pitch_m.as_ref(), i);
+                if per_rev[i] > 0.0 {
+                    return Err(c.fail(
+                        &axis_key("plant.drive.ripple_per_rev", d.ripple_per_rev.as_ref(), i),
+                        per_rev[i],
+                        "a linear axis takes plant.drive.ripple_pitch_m",
+                    ));
+                }
+                if wants_ripple && pitch[i] == 0.0 {
+                    return Err(c.fail(
+                        &key,
+                        "missing",
+                        "ripple or cogging on a linear axis needs its spatial period (> 0 m)",
+                    ));
+                }
+                pitch[i]
+            }
+        };
+        if dac_bits[i] > 0 {
+            if drive.mode != CommandMode::Voltage {
+                return Err(c.fail(
+                    &axis_key("plant.drive.dac_bits", d.dac_bits.as_ref(), i),
+                    dac_bits[i],
+                    "a DAC is simulated for voltage drives only (drive.mode = \"voltage\")",
+                ));
+            }
+            if dac_range[i] == 0.0 {
+                return Err(c.fail(
+                    &axis_key("plant.drive.dac_range_v", d.dac_range_v.as_ref(), i),
+                    "missing",
+                    "a DAC of dac_bits needs its full scale, > 0 V",
+                ));
+            }
+        }
+        if !arm && stiffness[i] > 0.0 {
+            return Err(c.fail(
+                &axis_key(
+                    "plant.transmission.stiffness_n_m_per_rad",
+                    t.stiffness_n_m_per_rad.as_ref(),
+                    i,
+                ),
+                stiffness[i],
+                "a compliant transmission is simulated for model \"rrr-arm\" only (0: rigid)",
+            ));
+        }
+        for (name, v, x) in [
+            (
+                "damping_n_m_s_per_rad",
+                t.damping_n_m_s_per_rad.as_ref(),
+                damping[i],
+            ),
+            ("backlash_rad", t.backlash_rad.as_ref(), backlash[i]),
+            (
+                "motor_friction_fraction",
+                t.motor_friction_fraction.as_ref(),
+                motor_fraction[i],
+            ),
+        ] {
+            if x > 0.0 && stiffness[i] == 0.0 {
+                return Err(c.fail(
+                    &axis_key(&format!("plant.transmission.{name}"), v, i),
+                    x,
+                    "a rigid transmission has none: set plant.transmission.\
+                     stiffness_n_m_per_rad > 0 for a two-mass joint",
+                ));
+            }
+        }
+        out[i] = AxisRealism {
+            cyclic_counts: cyclic[i],
+            cyclic_period_counts: cyclic_period[i],
+            command_latency: command_latency[i] as usize,
+            feedback_latency: feedback_latency[i] as usize,
+            current_bandwidth_hz: bandwidth[i],
+            ripple_fraction: ripple[i],
+            cogging: cogging[i],
+            ripple_period: if wants_ripple { ripple_period } else { 0.0 },
+            dac_bits: dac_bits[i],
+            dac_range: dac_range[i],
+            stiffness: stiffness[i],
+            damping: damping[i],
+            backlash: backlash[i],
+            motor_friction_fraction: motor_fraction[i],
+            friction_spread: spread[i],
+        };
+    }
+    Ok(out)
 }
 
 fn expect_axes(
