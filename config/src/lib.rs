@@ -24,11 +24,13 @@ use hal::{CommandMode, EncoderSpec, MAX_AXES};
 
 /// The presets shipped with the service, embedded so that the binaries run without any
 /// file. The first is the default.
-pub const EMBEDDED: [(&str, &str); 4] = [
+pub const EMBEDDED: [(&str, &str); 6] = [
     ("pendulum", include_str!("../presets/pendulum.toml")),
     ("jtm10", include_str!("../presets/jtm10.toml")),
     ("faraman-at2", include_str!("../presets/faraman-at2.toml")),
     ("ecat-motor", include_str!("../presets/ecat-motor.toml")),
+    ("jtm10-hw", include_str!("../presets/jtm10-hw.toml")),
+    ("faraman-at2-hw", include_str!("../presets/faraman-at2-hw.toml")),
 ];
 
 /// A start-up error. Each says where (file, key), what (value) and what is allowed.
