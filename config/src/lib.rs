@@ -30,7 +30,10 @@ pub const EMBEDDED: [(&str, &str); 6] = [
     ("faraman-at2", include_str!("../presets/faraman-at2.toml")),
     ("ecat-motor", include_str!("../presets/ecat-motor.toml")),
     ("jtm10-hw", include_str!("../presets/jtm10-hw.toml")),
-    ("faraman-at2-hw", include_str!("../presets/faraman-at2-hw.toml")),
+    (
+        "faraman-at2-hw",
+        include_str!("../presets/faraman-at2-hw.toml"),
+    ),
 ];
 
 /// A start-up error. Each says where (file, key), what (value) and what is allowed.

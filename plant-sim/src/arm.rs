@@ -932,4 +932,97 @@ mod tests {
             assert!(worst < 1.0, "joint {i}: |1 − M̄/M_ii| reaches {worst}");
         }
     }
+
+    #[test]
+    fn the_backlash_dead_band_is_measured_as_the_keys_width() {
+        // No gravity, no friction, the arm at rest: only the waist is compliant, with
+        // a dead band b. The rotor starts at one flank (δ = −b/2) and is pushed by a
+        // small motor torque; the link must not move until the rotor has crossed the
+        // whole band, and must move once it has.
+        let source = Source::embedded("faraman-at2").expect("embedded preset");
+        let p = config::load(&source, &["plant.rrr_arm.gravity_m_s2=0.0".to_owned()])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let home = p.trajectory.home;
+        for band in [0.002, 0.01] {
+            let t = Transmission {
+                stiffness: [1e4, 0.0, 0.0],
+                damping: [10.0, 0.0, 0.0],
+                half_backlash: [0.5 * band, 0.0, 0.0],
+                motor_friction: [FrictionParams::NONE; ARM_JOINTS],
+            };
+            let mut arm = Arm::new(
+                &p.plant.model,
+                [FrictionParams::NONE; ARM_JOINTS],
+                [home[0], home[1], home[2]],
+            )
+            .expect("rrr-arm")
+            .with_transmission(t);
+            arm.motor_position[0] = arm.position[0] - 0.5 * band;
+            let start = arm.motor_position[0];
+            let mut travel = None;
+            for _ in 0..200_000 {
+                arm.step(&[0.002, 0.0, 0.0], 1e-4);
+                if arm.velocity[0] != 0.0 {
+                    travel = Some(arm.motor_position[0] - start);
+                    break;
+                }
+            }
+            let travel = travel.expect("the link never moved");
+            assert!(
+                (travel - band).abs() < 0.01 * band,
+                "band {band} rad: the rotor travelled {travel} rad before the link moved"
+            );
+        }
+        // The band's torque law itself: zero inside, spring beyond, from either flank.
+        let t = Transmission {
+            stiffness: [100.0; ARM_JOINTS],
+            damping: [0.0; ARM_JOINTS],
+            half_backlash: [0.01; ARM_JOINTS],
+            motor_friction: [FrictionParams::NONE; ARM_JOINTS],
+        };
+        assert_eq!(t.torque(0, 0.0099, 0.0), 0.0);
+        assert_eq!(t.torque(0, -0.0099, 0.0), 0.0);
+        assert!((t.torque(0, 0.02, 0.0) - 1.0).abs() < 1e-12);
+        assert!((t.torque(0, -0.02, 0.0) + 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_compliant_joint_holds_the_link_where_its_spring_balances_gravity() {
+        // The arm at rest on its compliant gears with the motors holding gravity: the
+        // rotors sit G/k beyond the links and nothing moves (the start-up equilibrium
+        // of `with_transmission`), and the encoders read the rotors.
+        let p = preset();
+        let home = p.trajectory.home;
+        let k = [2e4, 2e4, 1e4];
+        let t = Transmission {
+            stiffness: k,
+            damping: [20.0; ARM_JOINTS],
+            half_backlash: [0.0; ARM_JOINTS],
+            motor_friction: [FrictionParams::NONE; ARM_JOINTS],
+        };
+        let mut arm = Arm::new(
+            &p.plant.model,
+            [FrictionParams::NONE; ARM_JOINTS],
+            [home[0], home[1], home[2]],
+        )
+        .expect("rrr-arm")
+        .with_transmission(t);
+        let g = arm
+            .model
+            .gravity_torque(&arm.model.kinematics(&arm.position));
+        let hold = g.component_div(&arm.model.gear());
+        for i in 0..ARM_JOINTS {
+            let deflection = arm.encoder_position()[i] - arm.position[i];
+            assert!(
+                (deflection - g[i] / k[i]).abs() < 1e-12,
+                "joint {i}: {deflection}"
+            );
+        }
+        let before = arm.position;
+        for _ in 0..1000 {
+            arm.step(&[hold[0], hold[1], hold[2]], 1e-4);
+        }
+        let drift = (arm.position - before).amax();
+        assert!(drift < 1e-9, "{drift}");
+    }
 }
