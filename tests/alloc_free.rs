@@ -31,6 +31,10 @@ fn law_and_in_process_exchange_allocate_nothing() {
         // RNEA, mass matrix, Cholesky and the friction solver on every substep.
         ("faraman-at2", "tdc"),
         ("faraman-at2", "tdcge"),
+        // The realism: latency rings, the DAC, the current loop, cogging, the cyclic
+        // error, the two-mass gears.
+        ("jtm10-hw", "tdcsa"),
+        ("faraman-at2-hw", "tdcge"),
     ] {
         let p = preset(
             name,

@@ -406,7 +406,7 @@ fn realism(
                     return Err(c.fail(
                         &key,
                         "missing",
-                        "ripple or cogging on a rotary axis needs its cycles per motor                          revolution (> 0)",
+                        "ripple or cogging on a rotary axis needs its cycles per motor revolution (> 0)",
                     ));
                 }
                 let gear = drive.axis[i].wire.gear_ratio;
@@ -870,4 +870,115 @@ fn faults(
         });
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{ConfigError, Source, load};
+
+    fn refused(name: &str, sets: &[&str]) -> (String, String, String) {
+        let source = Source::embedded(name).expect("embedded");
+        let sets: Vec<String> = sets.iter().map(|s| (*s).to_owned()).collect();
+        match load(&source, &sets) {
+            Err(ConfigError::Invalid {
+                file,
+                key,
+                value,
+                allowed,
+            }) => {
+                assert_eq!(file, format!("<embedded {name}>"));
+                (key, value, allowed)
+            }
+            Err(e) => panic!("{sets:?}: not a value error: {e}"),
+            Ok(_) => panic!("{sets:?}: accepted"),
+        }
+    }
+
+    #[test]
+    fn the_realism_keys_are_off_by_default_and_each_takes_one_or_one_per_axis() {
+        let source = Source::embedded("faraman-at2").expect("embedded");
+        let ideal = load(&source, &[]).expect("loads");
+        assert!(
+            ideal
+                .plant
+                .realism
+                .iter()
+                .all(|r| *r == crate::AxisRealism::IDEAL)
+        );
+        let sets = [
+            "plant.drive.command_latency_periods=2".to_owned(),
+            "plant.transmission.stiffness_n_m_per_rad=[1e4, 2e4, 3e4]".to_owned(),
+        ];
+        let p = load(&source, &sets).expect("loads");
+        for i in 0..3 {
+            assert_eq!(p.plant.realism[i].command_latency, 2);
+            assert_eq!(p.plant.realism[i].stiffness, 1e4 * (i + 1) as f64);
+        }
+        // The ripple's harmonic per motor revolution becomes a period at the joint.
+        let sets = [
+            "plant.drive.cogging=0.01".to_owned(),
+            "plant.drive.ripple_per_rev=24".to_owned(),
+        ];
+        let p = load(&source, &sets).expect("loads");
+        let want = std::f64::consts::TAU / (120.0 * 24.0);
+        assert!((p.plant.realism[1].ripple_period - want).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_bad_realism_value_is_refused_naming_the_key_the_value_and_the_range() {
+        let (key, value, allowed) = refused("jtm10", &["plant.drive.command_latency_periods=1.5"]);
+        assert_eq!(key, "plant.drive.command_latency_periods");
+        assert_eq!(value, "1.5");
+        assert!(allowed.contains("whole number from 0 to 8"), "{allowed}");
+        let (key, _, allowed) = refused("jtm10", &["plant.drive.feedback_latency_periods=9"]);
+        assert_eq!(key, "plant.drive.feedback_latency_periods");
+        assert!(allowed.contains("0 to 8"), "{allowed}");
+        let (key, value, _) = refused(
+            "faraman-at2",
+            &["plant.encoder.cyclic_counts=[0.1, -0.2, 0.1]"],
+        );
+        assert_eq!(
+            (key.as_str(), value.as_str()),
+            ("plant.encoder.cyclic_counts[1]", "-0.2")
+        );
+        let (key, _, allowed) = refused("faraman-at2", &["plant.noise_counts=[0.1, 0.2]"]);
+        assert_eq!(key, "plant.noise_counts");
+        assert!(allowed.contains("one per axis (3)"), "{allowed}");
+        let (key, _, allowed) = refused("jtm10", &["plant.friction_spread=1.5"]);
+        assert_eq!(key, "plant.friction_spread");
+        assert!(allowed.contains("[0, 1)"), "{allowed}");
+        let (key, _, allowed) = refused("jtm10", &["plant.transmission.stiffness_n_m_per_rad=1e4"]);
+        assert_eq!(key, "plant.transmission.stiffness_n_m_per_rad");
+        assert!(allowed.contains("rrr-arm"), "{allowed}");
+        let (key, _, allowed) = refused("faraman-at2", &["plant.transmission.backlash_rad=1e-3"]);
+        assert_eq!(key, "plant.transmission.backlash_rad");
+        assert!(allowed.contains("stiffness_n_m_per_rad > 0"), "{allowed}");
+        let (key, _, allowed) = refused("faraman-at2", &["plant.drive.dac_bits=12"]);
+        assert_eq!(key, "plant.drive.dac_bits");
+        assert!(allowed.contains("voltage"), "{allowed}");
+        let (key, value, _) = refused("jtm10", &["plant.drive.dac_bits=12"]);
+        assert_eq!(
+            (key.as_str(), value.as_str()),
+            ("plant.drive.dac_range_v", "missing")
+        );
+        let (key, _, allowed) = refused("faraman-at2", &["plant.drive.cogging=0.01"]);
+        assert_eq!(key, "plant.drive.ripple_per_rev");
+        assert!(allowed.contains("per motor revolution"), "{allowed}");
+        let (key, _, allowed) = refused("jtm10", &["plant.drive.ripple_per_rev=24"]);
+        assert_eq!(key, "plant.drive.ripple_per_rev");
+        assert!(allowed.contains("ripple_pitch_m"), "{allowed}");
+        let (key, value, _) = refused("jtm10", &["plant.drive.current_bandwidth_hz=-5"]);
+        assert_eq!(
+            (key.as_str(), value.as_str()),
+            ("plant.drive.current_bandwidth_hz", "-5")
+        );
+    }
+
+    #[test]
+    fn an_unknown_realism_key_is_refused_by_name() {
+        let source = Source::embedded("jtm10").expect("embedded");
+        let err =
+            load(&source, &["plant.drive.latency_periods=1".to_owned()]).expect_err("unknown key");
+        assert!(err.to_string().contains("latency_periods"), "{err}");
+    }
 }
