@@ -28,7 +28,7 @@ struct Case {
     sets: &'static [&'static str],
 }
 
-const CASES: [Case; 8] = [
+const CASES: [Case; 13] = [
     Case {
         preset: "pendulum",
         label: "TDC",
@@ -72,6 +72,31 @@ const CASES: [Case; 8] = [
     },
     Case {
         preset: "faraman-at2",
+        label: "TDCGE",
+        sets: &["controller.law=\"tdcge\""],
+    },
+    Case {
+        preset: "jtm10-hw",
+        label: "TDC",
+        sets: &["controller.law=\"tdc\""],
+    },
+    Case {
+        preset: "jtm10-hw",
+        label: "TDCSA",
+        sets: &["controller.law=\"tdcsa\""],
+    },
+    Case {
+        preset: "jtm10-hw",
+        label: "TDCGE",
+        sets: &["controller.law=\"tdcge\""],
+    },
+    Case {
+        preset: "faraman-at2-hw",
+        label: "TDC",
+        sets: &["controller.law=\"tdc\""],
+    },
+    Case {
+        preset: "faraman-at2-hw",
         label: "TDCGE",
         sets: &["controller.law=\"tdcge\""],
     },
@@ -178,6 +203,7 @@ pub fn run(out: &Path, jobs: Option<usize>) -> Result<u8, String> {
     section_jtm10(out, &runs[3..6], &mut md)?;
     section_faraman(out, &runs[6..8], &mut md)?;
     section_tradeoff(out, tradeoff, &mut md)?;
+    section_hw(out, &runs[3..8], &runs[8..13], &mut md)?;
     let path = out.join("report.md");
     std::fs::write(&path, md).map_err(|e| format!("{}: {e}", path.display()))?;
     eprintln!(
@@ -627,4 +653,111 @@ mod tests {
         let c = moving_chatter(&u, 100, 1e-3);
         assert!((c[400] - 1000.0).abs() < 1e-9);
     }
+}
+
+/// The -hw presets beside the ideal ones and the paper: every figure of Tables 2, 3 and
+/// 4, and the -hw error traces beside the ideal ones. `ideal` and `hw` hold the JTM10's
+/// TDC, TDCSA, TDCGE and the arm's TDC, TDCGE.
+fn section_hw(out: &Path, ideal: &[Run], hw: &[Run], md: &mut String) -> Result<(), String> {
+    let _ = writeln!(
+        md,
+        "\n## The -hw presets: the same gains on the hardware's departures from the ideal\n\n\
+         `jtm10-hw` and `faraman-at2-hw` (their comments justify each value from a datasheet \
+         figure and say which figures it moved) beside the ideal presets and the paper. \
+         The band asked of each figure: 0.67-1.5× of the paper's.\n\n\
+         | figure | ideal | -hw | paper | ideal/paper | -hw/paper |\n|---|---|---|---|---|---|"
+    );
+    let mut row = |name: String, a: f64, b: f64, p: f64| {
+        let mark = |r: f64| {
+            if (0.67..=1.5).contains(&r) {
+                ""
+            } else {
+                " ✗"
+            }
+        };
+        let (ra, rb) = (a / p, b / p);
+        let _ = writeln!(
+            md,
+            "| {name} | {a:.4} | {b:.4} | {p} | {ra:.2}{} | {rb:.2}{} |",
+            mark(ra),
+            mark(rb)
+        );
+    };
+    let (_, mm) = display_unit(&ideal[0].preset);
+    for (n, law) in ["TDC", "TDCSA", "TDCGE"].iter().enumerate() {
+        let v = |r: &Run| r.figures(0).max_abs_error * mm;
+        row(
+            format!("Table 2, {law}, max (mm)"),
+            v(&ideal[n]),
+            v(&hw[n]),
+            paper::TABLE2_MM[n],
+        );
+    }
+    let (_, deg) = display_unit(&ideal[3].preset);
+    for (t, title) in [(0, "Table 3"), (1, "Table 4")] {
+        for (n, law) in ["TDC", "TDCGE"].iter().enumerate() {
+            for j in 0..ideal[3].preset.axes() {
+                let v = |r: &Run| {
+                    let f = r.figures(j);
+                    deg * if t == 0 {
+                        f.max_abs_error
+                    } else {
+                        f.mean_abs_error
+                    }
+                };
+                let p = if t == 0 {
+                    paper::TABLE3_DEG[j][n]
+                } else {
+                    paper::TABLE4_DEG[j][n]
+                };
+                row(
+                    format!(
+                        "{title}, {law}, {} {} (deg)",
+                        ideal[3].preset.drive.axis[j].name(),
+                        if t == 0 { "max" } else { "mean" }
+                    ),
+                    v(&ideal[3 + n]),
+                    v(&hw[3 + n]),
+                    p,
+                );
+            }
+        }
+    }
+    // The error traces, ideal and -hw on one panel per law and joint.
+    let both = |r: &Run, h: &Run, label: &str, j: usize, k: f64| Panel {
+        y_label: format!("{label} e"),
+        series: vec![
+            Series::line(format!("{label}: ideal"), trace(r, k, |c| c.error[j]), 0),
+            Series::line(format!("{label}: -hw"), trace(h, k, |c| c.error[j]), 1),
+        ],
+    };
+    let panels: Vec<Panel> = ["TDC", "TDCSA", "TDCGE"]
+        .iter()
+        .enumerate()
+        .map(|(n, l)| both(&ideal[n], &hw[n], l, 0, mm))
+        .collect();
+    figure::stacked(
+        &svg(out, "jtm10-hw.svg"),
+        "JTM10: error (mm) per law, ideal and -hw",
+        "t (s)",
+        &panels,
+    )?;
+    let mut panels = Vec::new();
+    for (n, l) in ["TDC", "TDCGE"].iter().enumerate() {
+        for j in 0..ideal[3].preset.axes() {
+            let name = format!("{l} {}", ideal[3].preset.drive.axis[j].name());
+            panels.push(both(&ideal[3 + n], &hw[3 + n], &name, j, deg));
+        }
+    }
+    figure::stacked(
+        &svg(out, "faraman-hw.svg"),
+        "3-DOF arm: error (deg) per law and joint, ideal and -hw",
+        "t (s)",
+        &panels,
+    )?;
+    let _ = writeln!(
+        md,
+        "\n![JTM10, ideal and -hw](jtm10-hw.svg)\n\n![3-DOF arm, ideal and -hw](faraman-hw.svg)"
+    );
+    Ok(())
 }
