@@ -55,6 +55,36 @@ const SWEEP_TOLERANCE: f64 = 1e-10;
 
 pub use config::arm::{ArmModel, Kinematics, spd_inverse};
 
+/// A compliant gear per joint (a two-mass joint): the rotor, reflected to the joint as
+/// g²·J_m, is coupled to the link through a spring of `stiffness`, a damper of
+/// `damping` and a dead band of `2·half_backlash`, all at the joint side. A joint with
+/// zero stiffness is rigid (its rotor stays in the link's mass matrix).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transmission {
+    pub stiffness: [f64; ARM_JOINTS],
+    pub damping: [f64; ARM_JOINTS],
+    pub half_backlash: [f64; ARM_JOINTS],
+    /// The friction acting on the rotor, at the joint side (the rest acts on the link).
+    pub motor_friction: [FrictionParams; ARM_JOINTS],
+}
+
+impl Transmission {
+    /// The torque the gear passes from motor to link, at the joint side, for the
+    /// deflection `delta = θ_m − θ` and its rate: zero inside the backlash band, else
+    /// spring and damper on the deflection beyond it.
+    pub fn torque(&self, i: usize, delta: f64, rate: f64) -> f64 {
+        let hb = self.half_backlash[i];
+        let beyond = if delta > hb {
+            delta - hb
+        } else if delta < -hb {
+            delta + hb
+        } else {
+            return 0.0;
+        };
+        self.stiffness[i] * beyond + self.damping[i] * rate
+    }
+}
+
 /// The arm in motion: model, friction and state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Arm {
@@ -66,6 +96,12 @@ pub struct Arm {
     pub velocity: V3,
     /// Friction impulses of the last step (warm start of the solver), N·m·s.
     impulse: V3,
+    /// The compliant gears, if any.
+    transmission: Option<Transmission>,
+    /// The rotors' angles and velocities in joint units (motor angle / gear), where a
+    /// joint is compliant; equal to the link's where it is rigid.
+    pub motor_position: V3,
+    pub motor_velocity: V3,
 }
 
 impl Arm {
@@ -81,11 +117,45 @@ impl Arm {
             position: V3::from(position),
             velocity: V3::zeros(),
             impulse: V3::zeros(),
+            transmission: None,
+            motor_position: V3::from(position),
+            motor_velocity: V3::zeros(),
         })
+    }
+
+    /// Makes the joints with a stiffness compliant (two-mass), each rotor placed where
+    /// its gear holds the link's gravity at rest; `friction` of the link is kept and
+    /// the transmission's `motor_friction` acts on the rotors.
+    pub fn with_transmission(mut self, t: Transmission) -> Self {
+        let g = self
+            .model
+            .gravity_torque(&self.model.kinematics(&self.position));
+        for i in 0..ARM_JOINTS {
+            let k = t.stiffness[i];
+            if k > 0.0 {
+                let hb = t.half_backlash[i].copysign(g[i]);
+                self.motor_position[i] = self.position[i] + g[i] / k + hb;
+            }
+        }
+        self.transmission = Some(t);
+        self
+    }
+
+    /// The angles the motor encoders see, in joint units (rad at the joint).
+    pub fn encoder_position(&self) -> V3 {
+        if self.transmission.is_some() {
+            self.motor_position
+        } else {
+            self.position
+        }
     }
 
     pub fn model(&self) -> &ArmModel {
         &self.model
+    }
+
+    pub fn friction(&self, joint: usize) -> Option<FrictionParams> {
+        self.friction.get(joint).copied()
     }
 
     pub fn friction_mut(&mut self, joint: usize) -> Option<&mut FrictionParams> {
@@ -109,8 +179,33 @@ impl Arm {
     pub fn step(&mut self, motor_torque: &[f64; ARM_JOINTS], h: f64) {
         let m = &self.model;
         let kin = m.kinematics(&self.position);
-        let mass = m.mass_matrix(&kin);
-        let tau = m.gear().component_mul(&V3::from(*motor_torque));
+        let mut mass = m.mass_matrix(&kin);
+        let mut tau = m.gear().component_mul(&V3::from(*motor_torque));
+        if let Some(t) = &self.transmission {
+            // Two-mass joints: the rotor moves on its own (friction implicit, the gear's
+            // torque explicit), and the link feels only the gear's torque.
+            for i in 0..ARM_JOINTS {
+                if t.stiffness[i] == 0.0 {
+                    self.motor_position[i] = self.position[i];
+                    self.motor_velocity[i] = self.velocity[i];
+                    continue;
+                }
+                let delta = self.motor_position[i] - self.position[i];
+                let rate = self.motor_velocity[i] - self.velocity[i];
+                let gear = t.torque(i, delta, rate);
+                let rotor = m.rotor_inertia()[i];
+                self.motor_velocity[i] = friction::step_velocity(
+                    &t.motor_friction[i],
+                    rotor,
+                    self.motor_velocity[i],
+                    tau[i] - gear,
+                    h,
+                );
+                self.motor_position[i] += h * self.motor_velocity[i];
+                mass[(i, i)] -= rotor;
+                tau[i] = gear;
+            }
+        }
         let rhs = mass * self.velocity + h * (tau - m.bias(&kin, &self.velocity));
         let mut a = mass;
         let mut cap = V3::zeros();
@@ -512,5 +607,98 @@ mod tests {
             );
             assert!(worst < 1.0, "joint {i}: |1 − M̄/M_ii| reaches {worst}");
         }
+    }
+
+    #[test]
+    fn the_backlash_dead_band_is_measured_as_the_keys_width() {
+        // No gravity, no friction, the arm at rest: only the waist is compliant, with
+        // a dead band b. The rotor starts at one flank (δ = −b/2) and is pushed by a
+        // small motor torque; the link must not move until the rotor has crossed the
+        // whole band, and must move once it has.
+        let source = Source::embedded("faraman-at2").expect("embedded preset");
+        let p = config::load(&source, &["plant.rrr_arm.gravity_m_s2=0.0".to_owned()])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let home = p.trajectory.home;
+        for band in [0.002, 0.01] {
+            let t = Transmission {
+                stiffness: [1e4, 0.0, 0.0],
+                damping: [10.0, 0.0, 0.0],
+                half_backlash: [0.5 * band, 0.0, 0.0],
+                motor_friction: [FrictionParams::NONE; ARM_JOINTS],
+            };
+            let mut arm = Arm::new(
+                &p.plant.model,
+                [FrictionParams::NONE; ARM_JOINTS],
+                [home[0], home[1], home[2]],
+            )
+            .expect("rrr-arm")
+            .with_transmission(t);
+            arm.motor_position[0] = arm.position[0] - 0.5 * band;
+            let start = arm.motor_position[0];
+            let mut travel = None;
+            for _ in 0..200_000 {
+                arm.step(&[0.002, 0.0, 0.0], 1e-4);
+                if arm.velocity[0] != 0.0 {
+                    travel = Some(arm.motor_position[0] - start);
+                    break;
+                }
+            }
+            let travel = travel.expect("the link never moved");
+            assert!(
+                (travel - band).abs() < 0.01 * band,
+                "band {band} rad: the rotor travelled {travel} rad before the link moved"
+            );
+        }
+        // The band's torque law itself: zero inside, spring beyond, from either flank.
+        let t = Transmission {
+            stiffness: [100.0; ARM_JOINTS],
+            damping: [0.0; ARM_JOINTS],
+            half_backlash: [0.01; ARM_JOINTS],
+            motor_friction: [FrictionParams::NONE; ARM_JOINTS],
+        };
+        assert_eq!(t.torque(0, 0.0099, 0.0), 0.0);
+        assert_eq!(t.torque(0, -0.0099, 0.0), 0.0);
+        assert!((t.torque(0, 0.02, 0.0) - 1.0).abs() < 1e-12);
+        assert!((t.torque(0, -0.02, 0.0) + 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_compliant_joint_holds_the_link_where_its_spring_balances_gravity() {
+        // The arm at rest on its compliant gears with the motors holding gravity: the
+        // rotors sit G/k beyond the links and nothing moves (the start-up equilibrium
+        // of `with_transmission`), and the encoders read the rotors.
+        let p = preset();
+        let home = p.trajectory.home;
+        let k = [2e4, 2e4, 1e4];
+        let t = Transmission {
+            stiffness: k,
+            damping: [20.0; ARM_JOINTS],
+            half_backlash: [0.0; ARM_JOINTS],
+            motor_friction: [FrictionParams::NONE; ARM_JOINTS],
+        };
+        let mut arm = Arm::new(
+            &p.plant.model,
+            [FrictionParams::NONE; ARM_JOINTS],
+            [home[0], home[1], home[2]],
+        )
+        .expect("rrr-arm")
+        .with_transmission(t);
+        let g = arm
+            .model
+            .gravity_torque(&arm.model.kinematics(&arm.position));
+        let hold = g.component_div(&arm.model.gear());
+        for i in 0..ARM_JOINTS {
+            let deflection = arm.encoder_position()[i] - arm.position[i];
+            assert!(
+                (deflection - g[i] / k[i]).abs() < 1e-12,
+                "joint {i}: {deflection}"
+            );
+        }
+        let before = arm.position;
+        for _ in 0..1000 {
+            arm.step(&[hold[0], hold[1], hold[2]], 1e-4);
+        }
+        let drift = (arm.position - before).amax();
+        assert!(drift < 1e-9, "{drift}");
     }
 }
