@@ -1337,3 +1337,92 @@ fn with_every_monitor_place_held_status_move_and_trajectory_still_work() {
     drop(held);
     s.finish_text();
 }
+
+/// The files of `prefix` in /dev/shm and iceoryx2's root that any user may write.
+fn world_writable(prefix: &str) -> Vec<PathBuf> {
+    use std::os::unix::fs::PermissionsExt as _;
+    shm_files(&IpcConfig::new(prefix).file_prefix())
+        .into_iter()
+        .map(PathBuf::from)
+        .filter(|p| {
+            std::fs::metadata(p)
+                .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o002 != 0)
+        })
+        .collect()
+}
+
+#[test]
+fn with_every_world_writable_file_of_the_prefix_overwritten_tdcctl_estop_still_acts() {
+    use std::io::Write as _;
+    let s = serve("tampered", "pendulum", &[]);
+    // As another local user can: 16 bytes over the start of every file of the prefix
+    // that others may write (the node counter among them), so that no new iceoryx2
+    // node can be made on it.
+    let tampered = world_writable(&s.prefix);
+    for path in &tampered {
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .expect("open for writing");
+        f.write_all(&[0xff; 16]).expect("overwrite");
+    }
+    let (code, _, err) = s.tdcctl(&["estop"]);
+    assert_eq!(code, Some(0), "{} files overwritten: {err}", tampered.len());
+    // The e-stop latched: Ctrl-C ends the process with the session's ending, the fault.
+    s.ctl.signal(bins::SIGINT);
+    let (status, _, log) = s.ctl.finish();
+    assert_eq!(status.code(), Some(2), "{log}");
+    assert!(log.contains("emergency stop"), "{log}");
+    // What the tampering left of the prefix.
+    for f in shm_files(&IpcConfig::new(&s.prefix).file_prefix()) {
+        let _ = std::fs::remove_file(f);
+    }
+}
+
+#[test]
+fn with_four_command_clients_stuck_and_eight_monitors_open_stop_and_estop_act() {
+    let s = serve("stuck", "pendulum", &[]);
+    let mut stuck = Vec::new();
+    for k in 0..4 {
+        let c = Running::spawn(
+            bins::tdcctl()
+                .args(["--service-prefix", &s.prefix, "move", "--to"])
+                .arg(format!("{}", 0.01 * f64::from(k + 1)))
+                .args(["--duration-s", "60"]),
+        );
+        // Its goal sent and answered (the answer is on its stdout, unread here); then
+        // stopped mid-request: it holds its client place and reads nothing more.
+        std::thread::sleep(Duration::from_secs(2));
+        c.signal(bins::SIGSTOP);
+        stuck.push(c);
+    }
+    let mut monitors = Vec::new();
+    for _ in 0..MAX_MONITORS {
+        monitors.push(Running::spawn(
+            bins::tdcctl()
+                .args(["--service-prefix", &s.prefix, "watch", "--interval-ms", "500"])
+                .args(["--idle-s", "60"]),
+        ));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let (code, _, err) = s.tdcctl(&["estop"]);
+    assert_eq!(code, Some(0), "estop: {err}");
+    let (code, _, err) = s.tdcctl(&["stop"]);
+    assert_eq!(code, Some(0), "stop: {err}");
+    for c in stuck.into_iter().chain(monitors) {
+        c.signal(bins::SIGKILL);
+        c.signal(bins::SIGCONT);
+        let _ = c.finish();
+    }
+    // The e-stop latched first: whether the stop came over the goal service (the
+    // controller holds, faulted) or the operator's socket (it ends), the ending is
+    // the e-stop's fault.
+    s.ctl.signal(bins::SIGINT);
+    let (status, _, log) = s.ctl.finish();
+    assert_eq!(status.code(), Some(2), "{log}");
+    assert!(log.contains("emergency stop"), "{log}");
+    assert_eq!(
+        shm_files(&IpcConfig::new(&s.prefix).file_prefix()),
+        Vec::<String>::new()
+    );
+}

@@ -8,7 +8,9 @@
 //!   version in its type name: the one source of the layouts the Python client mirrors;
 //! - `ipc` (feature `iceoryx2`): their `P/controller/*` services, both ends;
 //! - `client` (feature `iceoryx2`): a typed client on those services, what `tdcctl`,
-//!   the soak and the tests send.
+//!   the soak and the tests send;
+//! - [`operator`]: the operator's stop and e-stop on a Unix socket only the
+//!   controller's user can reach, for when the services cannot be.
 //!
 //! The controller's loop and command thread use the messages; only the controller's
 //! service threads and the clients open the ports.
@@ -18,6 +20,7 @@ pub mod client;
 #[cfg(feature = "iceoryx2")]
 pub mod ipc;
 pub mod message;
+pub mod operator;
 
 pub use message::{
     GoalRequest, GoalResponse, JointState, ParamRequest, ParamResponse, Setpoint, StateSample,

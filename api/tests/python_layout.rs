@@ -47,7 +47,7 @@ fn rust_layouts() -> Vec<(&'static str, Layout)> {
         ),
         (
             "GoalRequest",
-            fields!(GoalRequest: kind, count, goal, axes, more, waypoints),
+            fields!(GoalRequest: kind, count, goal, axes, part, parts, reserved, waypoints),
         ),
         (
             "GoalResponse",

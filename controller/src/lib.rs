@@ -18,7 +18,6 @@ pub mod command;
 pub mod cycle;
 pub mod envelope;
 pub mod law;
-pub mod operator;
 pub mod parts;
 pub mod plan;
 pub mod progress;

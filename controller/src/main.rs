@@ -29,7 +29,7 @@ use app::child::PlantChild;
 
 /// Runs the TDC control service on a preset (default: the embedded 1-DOF arm).
 #[derive(Debug, Parser)]
-#[command(version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("TDC_COMMIT"), ")"), about)]
+#[command(version = env!("TDC_VERSION"), about)]
 struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
@@ -396,6 +396,21 @@ fn run(cli: &Cli, stop: Arc<AtomicBool>) -> Result<EndingKind, AppError> {
             )
             .map_err(|e| AppError::Startup(e.to_string()))?,
         )
+    } else {
+        None
+    };
+    // The operator's stop and e-stop, on a path no other user can take away
+    // (api::operator), wherever other processes reach this controller.
+    let _operator = if serve || preset.runtime.backend == BackendKind::Iceoryx2 {
+        let op = api::operator::OperatorSocket::serve(
+            &api::operator::runtime_dir(),
+            preset.runtime.service_prefix(),
+            Arc::clone(&stop),
+            Arc::clone(&estop),
+        )
+        .map_err(|e| AppError::Startup(format!("the operator socket: {e}")))?;
+        tracing::info!(path = %op.path().display(), "operator stop and e-stop");
+        Some(op)
     } else {
         None
     };
@@ -896,14 +911,28 @@ fn raise_estop(preset: &Preset) -> Result<EndingKind, AppError> {
     #[cfg(feature = "iceoryx2")]
     {
         let prefix = preset.runtime.service_prefix();
-        let n = hal::ipc::estop::raise(&hal::ipc::IpcConfig::new(prefix))
-            .map_err(|e| AppError::Startup(e.to_string()))?;
-        tracing::warn!(
-            service_prefix = prefix,
-            watchers = n,
-            "emergency stop raised"
+        // Over the e-stop event and over the operator's socket: raised if either takes it.
+        let event = hal::ipc::estop::raise(&hal::ipc::IpcConfig::new(prefix));
+        let socket = api::operator::send(
+            &api::operator::runtime_dir(),
+            prefix,
+            api::operator::Request::Estop,
         );
-        Ok(EndingKind::Completed)
+        match (event, socket) {
+            (Err(e), Err(s)) => Err(AppError::Startup(format!(
+                "the emergency stop reached nothing on {prefix}: the event: {e}; the \
+                 operator's socket: {s}"
+            ))),
+            (event, socket) => {
+                tracing::warn!(
+                    service_prefix = prefix,
+                    watchers = event.as_ref().map_or(0, |n| *n),
+                    operator_socket = socket.is_ok(),
+                    "emergency stop raised"
+                );
+                Ok(EndingKind::Completed)
+            }
+        }
     }
     #[cfg(not(feature = "iceoryx2"))]
     {
@@ -919,7 +948,7 @@ fn main() -> ExitCode {
         eprintln!("error: {e}");
         return ExitCode::from(2);
     }
-    let cli = Cli::parse();
+    let cli: Cli = config::cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {

@@ -30,7 +30,7 @@ use hal::{DriveServer, Identity};
 
 /// Serves a preset's EtherCAT CiA 402 axes on the HAL channels (iceoryx2 shared memory).
 #[derive(Debug, Parser)]
-#[command(version, about)]
+#[command(version = env!("TDC_VERSION"), about)]
 struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
@@ -123,7 +123,7 @@ fn main() -> ExitCode {
         eprintln!("ecat-drive: error: {e}");
         return ExitCode::from(2);
     }
-    let cli = Cli::parse();
+    let cli: Cli = config::cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     let result = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))

@@ -32,7 +32,7 @@ use plant_sim::SimPlant;
 
 /// Serves a preset's simulated plant on the HAL channels (iceoryx2 shared memory).
 #[derive(Debug, Parser)]
-#[command(version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("TDC_COMMIT"), ")"), about)]
+#[command(version = env!("TDC_VERSION"), about)]
 struct Cli {
     #[command(flatten)]
     preset: config::cli::PresetArgs,
@@ -156,7 +156,7 @@ fn main() -> ExitCode {
         eprintln!("plant-sim: error: {e}");
         return ExitCode::from(2);
     }
-    let cli = Cli::parse();
+    let cli: Cli = config::cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     let result = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))

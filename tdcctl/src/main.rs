@@ -32,7 +32,7 @@ use hal::ipc::IpcConfig;
 use lab::{offline, replay, reproduce, soak, sweep, tune};
 
 #[derive(Debug, Parser)]
-#[command(version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("TDC_COMMIT"), ")"), about = "Command-line client of a running TDC controller")]
+#[command(version = env!("TDC_VERSION"), about = "Command-line client of a running TDC controller")]
 struct Cli {
     /// Prefix of the controller's shared-memory services.
     #[arg(long, default_value = "tdc", global = true)]
@@ -377,7 +377,7 @@ fn run(cli: &Cli) -> Result<u8, String> {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli: Cli = config::cli::parse();
     match run(&cli) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {

@@ -1,0 +1,2 @@
+//! Build info for `--version` and the logs: the project's one recipe.
+include!("../build/commit.rs");
