@@ -521,7 +521,10 @@ fn plant_sim_serves_a_mock_drive_to_the_end_of_a_run() {
             .args(["--set", "controller.joint.0.position_min=-3"])
             .args(["--set", "controller.joint.0.position_max=3"])
             .args(["--set", "controller.joint.0.following_error_max=6"])
-            .args(["--set", "controller.joint.0.feedback_step_max=10"]),
+            .args(["--set", "controller.joint.0.feedback_step_max=10"])
+            // Nor does the TDE converge on it: its command bangs between the limits,
+            // which the watch on the estimate would fault (`tde_divergence`); 1: never.
+            .args(["--set", "controller.tde_watch_fraction=1"]),
     );
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(table.contains("2000 cycles"), "{table}");

@@ -131,9 +131,10 @@ pub struct RawController {
     /// controlled stop, s (default 0.02: 20 periods at 1 kHz).
     pub setpoint_timeout_s: Option<f64>,
     /// The watch on the time-delay estimate: a joint whose command is at its limit, or
-    /// swings across a quarter of its range against the last period's swing, in more
-    /// than `tde_watch_fraction` of the last `tde_watch_window_s` faults
-    /// (`tde_divergence`). Window in s (default 0.2), fraction in (0, 1] (default 0.5).
+    /// swings across a quarter of its range against (and at least as far as) the last
+    /// period's swing, in more than `tde_watch_fraction` of the last
+    /// `tde_watch_window_s` faults (`tde_divergence`). Window in s (default 0.2),
+    /// fraction in (0, 1] (default 0.5; 1 never trips).
     pub tde_watch_window_s: Option<f64>,
     pub tde_watch_fraction: Option<f64>,
     pub joint: Vec<RawJointGains>,

@@ -358,8 +358,9 @@ impl StallMonitor {
 
 /// Watches each axis' time-delay estimate for a divergence or a limit cycle, O(1) per
 /// cycle and allocation-free: a period is *bad* when the command is at its limit, or
-/// when it swings the other way from the last period's swing by more than a quarter of
-/// its range (|u(k) − u(k−1)| ≥ limit/2 with the sign of u(k−1) − u(k−2) reversed). An
+/// when it swings the other way from the last period's swing, at least as far, and by
+/// more than a quarter of its range (|u(k) − u(k−1)| ≥ max(limit/2, |u(k−1) − u(k−2)|)
+/// with the sign of u(k−1) − u(k−2) reversed): an alternation that grows. An
 /// estimate outside the TDC bound grows as (1 − M̄/M)^k, alternating at the period: its
 /// swings pass a quarter of the range within tens of periods, then it bangs between
 /// the limits, every period bad. A law that tracks chatters with the encoder's
@@ -440,7 +441,11 @@ impl TdeWatch {
             let [u1, u2] = self.last[i];
             let at_limit = u.abs() >= lim * (1.0 - 1e-9);
             let swing = u - u1;
-            let alternating = self.seen >= 2 && swing * (u1 - u2) < 0.0 && swing.abs() >= 0.5 * lim;
+            let last_swing = u1 - u2;
+            let alternating = self.seen >= 2
+                && swing * last_swing < 0.0
+                && swing.abs() >= last_swing.abs()
+                && swing.abs() >= 0.5 * lim;
             let bad = at_limit || alternating;
             let bits = &mut self.bits[i][word];
             if *bits & bit != 0 {
