@@ -7,6 +7,8 @@
 //!   stop;
 //! - [`recorder`]: the lock-free, loss-counting cycle recorder and its writer thread;
 //! - [`report`]: the tracking table and the summary JSON;
+//! - [`serve`]: a serving controller between sessions (faulted → reset → enable →
+//!   handshake);
 //! - [`runtime`]: the loop that owns time (lockstep or 1 kHz on an absolute clock);
 //! - [`timing`]: allocation-free timing histograms.
 //!
@@ -23,6 +25,7 @@ pub mod progress;
 pub mod recorder;
 pub mod report;
 pub mod runtime;
+pub mod serve;
 #[cfg(feature = "iceoryx2")]
 pub mod service;
 #[cfg(feature = "iceoryx2")]

@@ -1,6 +1,6 @@
 #!/bin/bash
 # A sweep spread over a Slurm job array: each task runs one shard, a dependent job
-# merges them. Submit from the repository's root after `cargo build --release`:
+# merges them. Submit from the repository's root after `cargo build --release -p tdcctl`:
 #
 #   jid=$(sbatch --parsable --array=1-16 deploy/sweep/slurm-sweep.sh)
 #   sbatch --dependency=afterok:$jid --wrap \

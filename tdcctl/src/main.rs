@@ -11,13 +11,19 @@
 //!   second (every sample with `--interval-ms 0`), with the samples this monitor missed.
 //! - `tdcctl estop`: raise the emergency stop on the prefix.
 //! - `tdcctl move --to q1,q2,… [--duration-s S]`, `tdcctl trajectory FILE.csv` (any
-//!   length: sent in parts of 16 waypoints), `tdcctl stop`: goals for a serving controller (`controller --serve`); each waits
+//!   length: sent in parts of 16 waypoints), `tdcctl stream`, `tdcctl stop`: goals for a
+//!   serving controller (`controller --serve`); each waits
 //!   for the goal's end and exits 0 (succeeded, stopped), 1 (refused), 2 (aborted) or
 //!   3 (preempted); 4 when nothing could be done (no controller, no answer, a bad
 //!   argument).
+//! - `tdcctl foxglove`: the state stream served to Foxglove.
+//! - The lab's commands (crate `lab`): `tdcctl reproduce`, `tune`, `sweep`,
+//!   `sweep-merge`, `replay`, `soak`.
 //!
 //! Every command takes `--service-prefix` (default `tdc`) and exits non-zero with the
-//! reason when it cannot do what was asked.
+//! reason when it cannot do what was asked. One module per command family: [`state`],
+//! [`goals`], [`params`], [`lifecycle`], [`foxglove`]; the requests themselves are
+//! `api::client`'s.
 
 mod foxglove;
 mod goals;

@@ -1,5 +1,12 @@
-//! The `controller` binary's parts: the composition root (which backend) and the
-//! child drive process.
+//! The `controller` binary's parts: its command line, which backend, the child drive
+//! process, the trajectory file, the outputs, the e-stop, the loop thread and the
+//! ending.
 
 pub(crate) mod backend;
 pub(crate) mod child;
+pub(crate) mod cli;
+pub(crate) mod control;
+pub(crate) mod ending;
+pub(crate) mod estop;
+pub(crate) mod input;
+pub(crate) mod outputs;
