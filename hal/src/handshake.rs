@@ -1,8 +1,8 @@
 //! The configuration both ends must agree on, and how a disagreement is told.
 //!
-//! The controller sends its [`DriveConfig`] in a [`SessionRequest`]; the drive compares
-//! it with its own ([`differences`]), answers with its own configuration and identity,
-//! and starts a session only if nothing differs. The controller compares again on its
+//! The controller sends its [`DriveConfig`] in a
+//! [`SessionRequest`](crate::SessionRequest); the drive compares it with its own
+//! ([`differences`]), answers with its own configuration and identity, and starts a session only if nothing differs. The controller compares again on its
 //! side, so that a drive that accepts anything is still caught. Field names are the
 //! preset's keys, values in the preset's units.
 

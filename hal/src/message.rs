@@ -3,7 +3,7 @@
 //! Per cycle: [`DriveCommand`] (controller → drive) and [`DriveFeedback`] (drive →
 //! controller). Once per session, the handshake: [`SessionRequest`] carrying the
 //! controller's [`DriveConfig`], answered by a [`SessionReply`] carrying the drive's
-//! own configuration, its identity and the first feedback (see [`crate::session`]).
+//! own configuration, its identity and the first feedback (see [`crate::handshake`]).
 //!
 //! All are `#[repr(C)]`, `Copy` and free of pointers so that they can live in shared
 //! memory unchanged. A receiver never trusts a message: [`DriveCommand::check`] and
@@ -651,7 +651,7 @@ impl DriveFeedback {
 
 impl SessionReply {
     /// Validates a reply received from the drive as the answer to `request`. The
-    /// configurations themselves are compared by [`crate::session::differences`].
+    /// configurations themselves are compared by [`crate::handshake::differences`].
     pub fn check(&self, request: &SessionRequest) -> Result<(), MessageError> {
         if self.session != request.session {
             return Err(MessageError::Session {
