@@ -2,9 +2,10 @@
 //!
 //! The controller sends its [`DriveConfig`] in a
 //! [`SessionRequest`](crate::SessionRequest); the drive compares it with its own
-//! ([`differences`]), answers with its own configuration and identity, and starts a session only if nothing differs. The controller compares again on its
-//! side, so that a drive that accepts anything is still caught. Field names are the
-//! preset's keys, values in the preset's units.
+//! ([`differences`]), answers with its own configuration and identity, and starts a
+//! session only if nothing differs. The controller compares again on its side, so
+//! that a drive that accepts anything is still caught. Field names are the preset's
+//! keys, values in the preset's units.
 
 use crate::message::{
     AxisConfig, CommandMode, DriveConfig, ENCODER_LINEAR, ENCODER_ROTARY, MAX_AXES,
