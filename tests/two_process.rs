@@ -689,8 +689,14 @@ fn a_prefix_squatted_by_another_user_is_refused_naming_the_file_and_its_owner() 
         "/dev/shm/{}9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt",
         file_prefix(&prefix)
     );
-    for (case, owner) in [("foreign", Some(65534u32)), ("truncated", None)] {
-        std::fs::write(&file, b"").expect("squat");
+    for (case, owner, bytes) in [
+        ("foreign", Some(65534u32), &b""[..]),
+        ("truncated", None, &b""[..]),
+        // 16 bytes written over its contents (any: zeros too), as a user may into the
+        // 0666 file: no node id can come of it.
+        ("written over", None, &[0x41u8; 16][..]),
+    ] {
+        std::fs::write(&file, bytes).expect("squat");
         if let Some(uid) = owner {
             std::os::unix::fs::chown(&file, Some(uid), Some(uid))
                 .expect("chown (tests run as root)");
@@ -702,9 +708,10 @@ fn a_prefix_squatted_by_another_user_is_refused_naming_the_file_and_its_owner() 
         let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
         assert!(!out.status.success(), "{case}\n{err}");
         assert!(err.contains(&file), "{case}: names the file\n{err}");
-        match owner {
-            Some(_) => assert!(err.contains("is owned by nobody (uid 65534)"), "{err}"),
-            None => assert!(err.contains("is 0 bytes"), "{err}"),
+        match (owner, bytes.len()) {
+            (Some(_), _) => assert!(err.contains("is owned by nobody (uid 65534)"), "{err}"),
+            (None, 0) => assert!(err.contains("is 0 bytes"), "{err}"),
+            (None, _) => assert!(err.contains("node counter of service prefix"), "{err}"),
         }
         let out = bins::controller()
             .args([
@@ -763,6 +770,52 @@ exec \"$@\"";
 
     /// A new mount namespace and nothing mounted in it.
     const NO_MOUNTS: &str = "exec \"$@\"";
+
+    /// iceoryx2's folders made first by another user, or left open to everyone: refused
+    /// at start naming the folder and its owner (each case in a private namespace with
+    /// its own tmpfs on /tmp/iceoryx2, so the host's is untouched).
+    #[test]
+    fn iceoryx2_folders_of_another_user_or_writable_by_others_are_refused_by_name() {
+        require_namespaces();
+        for (case, prepare, needle) in [
+            (
+                "nodes/ another user's",
+                "mkdir /tmp/iceoryx2/nodes && chown 65534 /tmp/iceoryx2/nodes",
+                "/tmp/iceoryx2/nodes (nobody (uid 65534)'s, mode 755) is owned by another user",
+            ),
+            (
+                "the root world-writable",
+                "chmod 0777 /tmp/iceoryx2",
+                "/tmp/iceoryx2 (root (uid 0)'s, mode 777) is writable by others (without the sticky bit)",
+            ),
+            (
+                "services/ world-writable",
+                "mkdir -m 0777 /tmp/iceoryx2/services",
+                "/tmp/iceoryx2/services (root (uid 0)'s, mode 777) is writable by others",
+            ),
+        ] {
+            let script = PRIVATE_TMPFS.replace("exec ", &format!("{prepare}\nexec "));
+            let out = in_namespace(&script, &bins::bin("plant-sim"))
+                .args(["--service-prefix", &unique_prefix("unsafe-dir")])
+                .output()
+                .expect("unshare");
+            let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+            assert!(!out.status.success(), "{case}: refused\n{err}");
+            assert!(err.contains(needle), "{case}\n{err}");
+        }
+        // The sticky bit (a tmpfs' 1777) lets nobody rename another's files: taken.
+        let script = PRIVATE_TMPFS.replace("exec ", "chmod 1777 /tmp/iceoryx2\nexec ");
+        // plant-sim serves until `timeout` stops it (SIGTERM: exit 124 from timeout).
+        let out = in_namespace(&script, Path::new("timeout"))
+            .arg("2")
+            .arg(bins::bin("plant-sim"))
+            .args(["--service-prefix", &unique_prefix("sticky-dir")])
+            .output()
+            .expect("unshare");
+        let err = bins::plain(&String::from_utf8_lossy(&out.stderr));
+        assert_eq!(out.status.code(), Some(124), "served until stopped\n{err}");
+        assert!(!err.contains("error"), "{err}");
+    }
 
     /// `program` in a new mount namespace (propagation private: nothing mounted inside
     /// reaches the host) prepared by `script`. `unshare` and `sh` exec, so the child's

@@ -119,10 +119,7 @@ pub(super) fn side_node(
         .config(&domain.config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Service>()
-        .map_err(|e| IpcError::Node {
-            prefix: config.service_prefix.clone(),
-            reason: format!("{e:?}"),
-        })?;
+        .map_err(|e| config.node_error(e))?;
     Ok((node, domain))
 }
 
@@ -396,10 +393,7 @@ where
             .config(&domain.config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Service>()
-            .map_err(|e| IpcError::Node {
-                prefix: prefix.clone(),
-                reason: format!("{e:?}"),
-            })?;
+            .map_err(|e| config.node_error(e))?;
         // The per-cycle publisher first: it is what a second controller (or drive) must
         // not get.
         let out = tx::<Out>(&node, &names.out, role, &prefix)?;

@@ -168,6 +168,33 @@ impl IpcConfig {
         for sub in ["nodes", "services"] {
             dirs.push(root.join(sub));
         }
+        // iceoryx2's folders: another user who made them first (any user may, after a
+        // boot) or may write into them can rename a service's files and hide it from
+        // every client, the stop and the e-stop among them.
+        for dir in &dirs[1..] {
+            let Ok(meta) = std::fs::symlink_metadata(dir) else {
+                continue;
+            };
+            let mode = meta.mode() & 0o7777;
+            let foreign = meta.uid() != me && meta.uid() != 0;
+            // World-writable with the sticky bit (a tmpfs' 1777) lets nobody rename
+            // another's entries: taken.
+            let open = (mode & 0o002 != 0 && mode & 0o1000 == 0) || meta.file_type().is_symlink();
+            if foreign || open {
+                return Err(IpcError::UnsafeDir {
+                    dir: dir.display().to_string(),
+                    owner: user_name(meta.uid()),
+                    mode,
+                    why: if foreign {
+                        "owned by another user than this one or root"
+                    } else if meta.file_type().is_symlink() {
+                        "a symbolic link"
+                    } else {
+                        "writable by others (without the sticky bit)"
+                    },
+                });
+            }
+        }
         for dir in dirs {
             let Ok(entries) = std::fs::read_dir(&dir) else {
                 continue;
@@ -207,6 +234,36 @@ impl IpcConfig {
             }
         }
         Ok(())
+    }
+
+    /// Why a node could not be made on this prefix: a node counter whose contents were
+    /// written over (any 16 bytes) is named, with its mode and owner.
+    fn node_error(&self, e: impl core::fmt::Debug) -> IpcError {
+        use std::os::unix::fs::MetadataExt as _;
+        let reason = format!("{e:?}");
+        if reason.contains("UnableToGenerateUniqueNodeId") {
+            let counter = std::fs::read_dir("/dev/shm").ok().and_then(|d| {
+                d.flatten().find(|e| {
+                    let n = e.file_name();
+                    let n = n.to_string_lossy();
+                    n.starts_with(&self.file_prefix()) && n.ends_with(".global_mgmt")
+                })
+            });
+            if let Some(entry) = counter
+                && let Ok(meta) = entry.metadata()
+            {
+                return IpcError::CorruptCounter {
+                    file: entry.path().display().to_string(),
+                    mode: meta.mode() & 0o7777,
+                    owner: user_name(meta.uid()),
+                    prefix: self.service_prefix.clone(),
+                };
+            }
+        }
+        IpcError::Node {
+            prefix: self.service_prefix.clone(),
+            reason,
+        }
     }
 
     fn iceoryx_config(&self) -> Result<Config, IpcError> {
@@ -297,6 +354,28 @@ pub enum IpcError {
     Corrupt {
         file: String,
         bytes: u64,
+        prefix: String,
+    },
+    #[error(
+        "{dir} ({owner}'s, mode {mode:o}) is {why}: another user could hide or replace this \
+         controller's services; refused. Remove it as root when nothing runs (rm -r {dir}), \
+         or run the pair with a private /tmp/iceoryx2 (docs/deployment.md)"
+    )]
+    UnsafeDir {
+        dir: String,
+        owner: String,
+        mode: u32,
+        why: &'static str,
+    },
+    #[error(
+        "{file}: iceoryx2's node counter of service prefix {prefix} gives no node id (it was \
+         written to: the file is {mode:o}, {owner}'s); with no process on the prefix \
+         running, remove it (rm {file}) or choose another --service-prefix"
+    )]
+    CorruptCounter {
+        file: String,
+        mode: u32,
+        owner: String,
         prefix: String,
     },
 }
