@@ -2,7 +2,7 @@
 """TDCGS against TDCGE over Coulomb friction 0.5-2x and payload inertia +-30 %, on the
 three presets, with `tdcctl sweep` (docs/reproduce.md#tdcgs-tdcge-with-a-stick-gain-this-projects-law).
 
-    scripts/tdcgs-robustness.py [TDCCTL] > tables.md
+    lab/sweeps/tdcgs-robustness.py [TDCCTL] > tables.md
 
 The gains are the presets' own, fixed for every plant; TDCGS takes `mbar_stick` = 2*M-bar
 (1-DOF arm: 1.3, which keeps within the stability bound at the lightest mass). Coulomb
