@@ -96,22 +96,26 @@ fn commands(line: &str) -> Vec<Vec<String>> {
             out.push(std::mem::take(&mut current));
             continue;
         }
-        if word.starts_with('>') || word.starts_with("2>") || word.starts_with('<') {
+        let (body, ends) = match word.strip_suffix(';').or_else(|| word.strip_suffix('&')) {
+            Some(body) if !body.is_empty() && !body.ends_with('>') => (body.to_owned(), true),
+            _ => (word, false),
+        };
+        if body.starts_with('>') || body.starts_with("2>") || body.starts_with('<') {
             // `> FILE` takes the next word; `2>&1`, `>/dev/null` carry their target.
-            if word == ">" || word == "2>" || word == "<" || word == ">>" {
+            if !ends && (body == ">" || body == "2>" || body == "<" || body == ">>") {
                 words.next();
+            }
+            if ends {
+                out.push(std::mem::take(&mut current));
             }
             continue;
         }
-        let (body, ends) = match word.strip_suffix(';').or_else(|| word.strip_suffix('&')) {
-            Some(body) if !body.is_empty() => (body.to_owned(), true),
-            _ => (word, false),
-        };
         let assignment = current.is_empty()
             && body.split_once('=').is_some_and(|(name, _)| {
                 !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
             });
-        let keyword = current.is_empty() && ["until", "while", "do", "then", "exec", "sudo"].contains(&body.as_str());
+        let keyword = current.is_empty()
+            && ["until", "while", "do", "then", "exec", "sudo"].contains(&body.as_str());
         if !assignment && !keyword {
             current.push(body);
         }
@@ -128,7 +132,10 @@ fn commands(line: &str) -> Vec<Vec<String>> {
 fn project_invocation(command: &[String]) -> Option<(&'static str, Vec<String>)> {
     let program = command[0].as_str();
     if program == "cargo" && command.get(1).is_some_and(|w| w == "run") {
-        let split = command.iter().position(|w| w == "--").unwrap_or(command.len());
+        let split = command
+            .iter()
+            .position(|w| w == "--")
+            .unwrap_or(command.len());
         let flag = |name: &str| {
             command[..split]
                 .iter()
@@ -151,7 +158,8 @@ fn project_invocation(command: &[String]) -> Option<(&'static str, Vec<String>)>
     }
     let name = program.rsplit('/').next()?;
     let bin = BINARIES.iter().find(|(b, _)| *b == name)?.0;
-    let ours = program == name || program.starts_with("target/") || program.starts_with("./target/");
+    let ours =
+        program == name || program.starts_with("target/") || program.starts_with("./target/");
     ours.then(|| (bin, command[1..].to_vec()))
 }
 
@@ -166,6 +174,14 @@ fn every_command_the_docs_give_parses() {
         let text = read_bounded(file);
         for (line_no, line) in sh_lines(&text) {
             for command in commands(&line) {
+                // A synopsis (`tdcctl foxglove [--port N]`, `--preset NAME…`) shows the
+                // form of a command, not one to type as it stands.
+                if command
+                    .iter()
+                    .any(|w| w.starts_with('[') || w.contains('…'))
+                {
+                    continue;
+                }
                 let Some((bin, args)) = project_invocation(&command) else {
                     continue;
                 };
@@ -197,9 +213,7 @@ fn every_command_the_docs_give_parses() {
 
 #[test]
 fn the_splitter_finds_commands_where_a_shell_would() {
-    let cmds = commands(
-        "until target/release/tdcctl status > /dev/null 2>&1; do sleep 0.2; done",
-    );
+    let cmds = commands("until target/release/tdcctl status > /dev/null 2>&1; do sleep 0.2; done");
     assert_eq!(
         cmds,
         vec![
@@ -209,12 +223,28 @@ fn the_splitter_finds_commands_where_a_shell_would() {
         ]
     );
     let cmds = commands("CTL_CPU=1 DRIVE_CPU=0 scripts/bench.sh 20 & # comment");
-    assert_eq!(cmds, vec![vec!["scripts/bench.sh".to_owned(), "20".to_owned()]]);
-    let (bin, args) = project_invocation(&commands(
-        "cargo run --release -p tdcctl -- reproduce --out out/reproduce",
-    )[0])
+    assert_eq!(
+        cmds,
+        vec![vec!["scripts/bench.sh".to_owned(), "20".to_owned()]]
+    );
+    let (bin, args) = project_invocation(
+        &commands("cargo run --release -p tdcctl -- reproduce --out out/reproduce")[0],
+    )
     .expect("a project binary");
-    assert_eq!((bin, args), ("tdcctl", vec!["reproduce".to_owned(), "--out".to_owned(), "out/reproduce".to_owned()]));
-    assert_eq!(project_invocation(&commands("cargo run --release -p controller")[0]).map(|(b, _)| b), Some("controller"));
+    assert_eq!(
+        (bin, args),
+        (
+            "tdcctl",
+            vec![
+                "reproduce".to_owned(),
+                "--out".to_owned(),
+                "out/reproduce".to_owned()
+            ]
+        )
+    );
+    assert_eq!(
+        project_invocation(&commands("cargo run --release -p controller")[0]).map(|(b, _)| b),
+        Some("controller")
+    );
     assert!(project_invocation(&commands("python3 -m venv v")[0]).is_none());
 }

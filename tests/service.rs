@@ -1345,14 +1345,13 @@ fn world_writable(prefix: &str) -> Vec<PathBuf> {
         .into_iter()
         .map(PathBuf::from)
         .filter(|p| {
-            std::fs::metadata(p)
-                .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o002 != 0)
+            std::fs::metadata(p).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o002 != 0)
         })
         .collect()
 }
 
 #[test]
-fn with_every_world_writable_file_of_the_prefix_overwritten_tdcctl_estop_still_acts() {
+fn with_every_world_writable_file_of_the_prefix_overwritten_the_drive_still_goes_safe() {
     use std::io::Write as _;
     let s = serve("tampered", "pendulum", &[]);
     // As another local user can: 16 bytes over the start of every file of the prefix
@@ -1366,13 +1365,26 @@ fn with_every_world_writable_file_of_the_prefix_overwritten_tdcctl_estop_still_a
             .expect("open for writing");
         f.write_all(&[0xff; 16]).expect("overwrite");
     }
+    assert!(
+        !tampered.is_empty(),
+        "the prefix has no world-writable file to tamper with"
+    );
     let (code, _, err) = s.tdcctl(&["estop"]);
     assert_eq!(code, Some(0), "{} files overwritten: {err}", tampered.len());
-    // The e-stop latched: Ctrl-C ends the process with the session's ending, the fault.
+    // The controller goes to the safe output either way: by the e-stop (a fault,
+    // exit 2), or, when it meets the tampered counter first (its own next node), by
+    // ending with the drive disabled (an error, exit 1). It never runs on.
     s.ctl.signal(bins::SIGINT);
     let (status, _, log) = s.ctl.finish();
-    assert_eq!(status.code(), Some(2), "{log}");
-    assert!(log.contains("emergency stop"), "{log}");
+    assert!(matches!(status.code(), Some(1 | 2)), "{log}");
+    assert!(
+        log.contains("emergency stop") || log.contains("UnableToGenerateUniqueNodeId"),
+        "{log}"
+    );
+    assert!(
+        log.contains("lifecycle: shutdown"),
+        "the drive was not shut down: {log}"
+    );
     // What the tampering left of the prefix.
     for f in shm_files(&IpcConfig::new(&s.prefix).file_prefix()) {
         let _ = std::fs::remove_file(f);
@@ -1400,7 +1412,13 @@ fn with_four_command_clients_stuck_and_eight_monitors_open_stop_and_estop_act() 
     for _ in 0..MAX_MONITORS {
         monitors.push(Running::spawn(
             bins::tdcctl()
-                .args(["--service-prefix", &s.prefix, "watch", "--interval-ms", "500"])
+                .args([
+                    "--service-prefix",
+                    &s.prefix,
+                    "watch",
+                    "--interval-ms",
+                    "500",
+                ])
                 .args(["--idle-s", "60"]),
         ));
     }

@@ -14,7 +14,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use clap::Parser;
 use config::runtime::{Mode, Overrun};
 use controller::report::EndingKind;
 use controller::rt;

@@ -18,9 +18,8 @@ pub fn stop(cli: &Cli, config: &IpcConfig, goal_id: u64) -> Result<u8, String> {
         Ok(code) => Ok(code),
         Err(service) => {
             let dir = api::operator::runtime_dir();
-            api::operator::send(&dir, &cli.service_prefix, api::operator::Request::Stop).map_err(
-                |e| format!("{service}; and the operator's socket: {e}"),
-            )?;
+            api::operator::send(&dir, &cli.service_prefix, api::operator::Request::Stop)
+                .map_err(|e| format!("{service}; and the operator's socket: {e}"))?;
             eprintln!(
                 "the goal service is unreachable ({service}): stopped over the operator's \
                  socket; the controller on {} ends with a controlled stop",

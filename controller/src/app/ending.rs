@@ -132,8 +132,9 @@ pub(crate) fn finish(result: LoopResult, report: Report<'_>) -> Result<EndingKin
                 path,
                 rows: match error {
                     // What the disk took, not what the writer was given.
-                    Some(_) => controller::recorder::whole_rows_on_disk(recorder_path)
-                        .unwrap_or(pushed),
+                    Some(_) => {
+                        controller::recorder::whole_rows_on_disk(recorder_path).unwrap_or(pushed)
+                    }
                     None => rows,
                 },
                 lost,
