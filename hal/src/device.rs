@@ -156,9 +156,15 @@ pub trait DriveDevice {
     }
 }
 
+/// Every method forwarded, the provided ones too (a boxed EtherCAT drive keeps its SYNC0
+/// phase): clippy's `missing_trait_methods` holds this impl to the whole trait.
+#[warn(clippy::missing_trait_methods)]
 impl<D: DriveDevice + ?Sized> DriveDevice for Box<D> {
     fn configure(&mut self, config: &DriveConfig) -> Result<(), DeviceError> {
         (**self).configure(config)
+    }
+    fn grid_phase_ns(&self, period_ns: u64) -> Option<u64> {
+        (**self).grid_phase_ns(period_ns)
     }
     fn activate(&mut self, at_ns: u64) -> Result<Activation, DeviceError> {
         (**self).activate(at_ns)
@@ -183,5 +189,80 @@ impl<D: DriveDevice + ?Sized> DriveDevice for Box<D> {
     }
     fn idle(&mut self, at_ns: u64) -> Result<(), DeviceError> {
         (**self).idle(at_ns)
+    }
+}
+
+#[cfg(test)]
+mod boxed {
+    use super::*;
+
+    /// A device whose provided methods all answer differently from the defaults.
+    struct Distinct(std::rc::Rc<std::cell::RefCell<Vec<&'static str>>>);
+
+    impl DriveDevice for Distinct {
+        fn configure(&mut self, _: &DriveConfig) -> Result<(), DeviceError> {
+            self.0.borrow_mut().push("configure");
+            Ok(())
+        }
+        fn grid_phase_ns(&self, period_ns: u64) -> Option<u64> {
+            Some(period_ns / 2)
+        }
+        fn activate(&mut self, _: u64) -> Result<Activation, DeviceError> {
+            self.0.borrow_mut().push("activate");
+            Ok(Activation::Pending)
+        }
+        fn deactivate(&mut self) -> Result<(), DeviceError> {
+            self.0.borrow_mut().push("deactivate");
+            Ok(())
+        }
+        fn safe_stop(&mut self, _: Faults, _: u64) {
+            self.0.borrow_mut().push("safe_stop");
+        }
+        fn on_error(&mut self, _: &DeviceError) {
+            self.0.borrow_mut().push("on_error");
+        }
+        fn shutdown(&mut self) {
+            self.0.borrow_mut().push("shutdown");
+        }
+        fn write(&mut self, _: &[f64], _: u64) -> Result<Written, DeviceError> {
+            self.0.borrow_mut().push("write");
+            Ok(Written { limited: true })
+        }
+        fn read(&mut self, _: &mut [u32], _: u64) -> Result<(), DeviceError> {
+            self.0.borrow_mut().push("read");
+            Ok(())
+        }
+        fn idle(&mut self, _: u64) -> Result<(), DeviceError> {
+            self.0.borrow_mut().push("idle");
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_boxed_device_answers_as_the_device_itself_every_method() {
+        let calls = std::rc::Rc::default();
+        let mut b: Box<dyn DriveDevice> = Box::new(Distinct(std::rc::Rc::clone(&calls)));
+        assert_eq!(b.grid_phase_ns(1_000_000), Some(500_000));
+        assert!(matches!(b.activate(0), Ok(Activation::Pending)));
+        b.deactivate().unwrap();
+        b.on_error(&DeviceError::new(DeviceErrorKind::Other, "x"));
+        b.idle(0).unwrap();
+        b.shutdown();
+        b.safe_stop(Faults::empty(), 0);
+        assert!(b.write(&[0.0], 0).unwrap().limited);
+        b.read(&mut [0], 0).unwrap();
+        assert_eq!(
+            *calls.borrow(),
+            [
+                "activate",
+                "deactivate",
+                "on_error",
+                "idle",
+                "shutdown",
+                "safe_stop",
+                "write",
+                "read"
+            ]
+        );
     }
 }

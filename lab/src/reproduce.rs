@@ -642,20 +642,6 @@ fn section_tradeoff(out: &Path, runs: &[Run], md: &mut String) -> Result<(), Str
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_moving_chatter_of_a_square_wave_is_twice_its_amplitude_per_period() {
-        let u: Vec<f64> = (0..500)
-            .map(|k| if k % 2 == 0 { 0.5 } else { -0.5 })
-            .collect();
-        let c = moving_chatter(&u, 100, 1e-3);
-        assert!((c[400] - 1000.0).abs() < 1e-9);
-    }
-}
-
 /// The -hw presets beside the ideal ones and the paper: every figure of Tables 2, 3 and
 /// 4, and the -hw error traces beside the ideal ones. `ideal` and `hw` hold the JTM10's
 /// TDC, TDCSA, TDCGE and the arm's TDC, TDCGE.
@@ -761,4 +747,18 @@ fn section_hw(out: &Path, ideal: &[Run], hw: &[Run], md: &mut String) -> Result<
         "\n![JTM10, ideal and -hw](jtm10-hw.svg)\n\n![3-DOF arm, ideal and -hw](faraman-hw.svg)"
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_moving_chatter_of_a_square_wave_is_twice_its_amplitude_per_period() {
+        let u: Vec<f64> = (0..500)
+            .map(|k| if k % 2 == 0 { 0.5 } else { -0.5 })
+            .collect();
+        let c = moving_chatter(&u, 100, 1e-3);
+        assert!((c[400] - 1000.0).abs() < 1e-9);
+    }
 }
