@@ -58,6 +58,11 @@ pub enum OperatorError {
     /// The prefix cannot name a socket file.
     #[error("service prefix {0:?}: must be letters, digits, '-', '_' or '.', 1 to 64 of them")]
     Prefix(String),
+    /// A live controller already answers on the prefix's socket.
+    #[error(
+        "another controller is running on service prefix {prefix} (its operator socket {path} answers)"
+    )]
+    Taken { prefix: String, path: PathBuf },
     /// The controller refused or did not understand the request.
     #[error("the controller answered {0:?}")]
     Refused(String),
@@ -147,12 +152,9 @@ impl OperatorSocket {
         check_private(dir, uid)?;
         if path.exists() {
             if UnixStream::connect(&path).is_ok() {
-                return Err(OperatorError::Io {
+                return Err(OperatorError::Taken {
+                    prefix: prefix.to_owned(),
                     path,
-                    source: std::io::Error::new(
-                        std::io::ErrorKind::AddrInUse,
-                        "another controller serves this prefix",
-                    ),
                 });
             }
             std::fs::remove_file(&path).map_err(io(&path))?;
@@ -359,7 +361,11 @@ mod tests {
         let flag = || Arc::new(AtomicBool::new(false));
         let first = OperatorSocket::serve(&d, "p", flag(), flag()).expect("first");
         let err = OperatorSocket::serve(&d, "p", flag(), flag()).unwrap_err();
-        assert!(err.to_string().contains("another controller"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("another controller is running on service prefix p"),
+            "{err}"
+        );
         drop(first);
         // A socket file with nobody behind it (a controller killed with SIGKILL).
         drop(UnixListener::bind(socket_path(&d, "p").unwrap()).unwrap());
