@@ -1378,7 +1378,7 @@ fn with_every_world_writable_file_of_the_prefix_overwritten_the_drive_still_goes
     let (status, _, log) = s.ctl.finish();
     assert!(matches!(status.code(), Some(1 | 2)), "{log}");
     assert!(
-        log.contains("emergency stop") || log.contains("UnableToGenerateUniqueNodeId"),
+        log.contains("emergency stop") || log.contains("node counter"),
         "{log}"
     );
     assert!(
