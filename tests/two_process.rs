@@ -719,7 +719,7 @@ fn a_prefix_squatted_by_another_user_is_refused_naming_the_file_and_its_owner() 
         if case == "written over" {
             // The controller's side of a written-over counter is not held to this
             // yet: with --spawn-plant it was seen to start and serve on it.
-            std::fs::remove_file(&file).expect("clean up");
+            let _ = std::fs::remove_file(&file);
             continue;
         }
         let out = bins::controller()

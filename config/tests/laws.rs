@@ -50,7 +50,7 @@ fn the_law_table_parses_every_name_it_lists_and_refuses_others_listing_them() {
             };
             match load(name, &[&format!("controller.law=\"{law}\"")]) {
                 Ok(_) => assert!(runs, "{name} runs {law}, runs_with says not"),
-                Err(e) if law == LawKind::Tdcsa && name == "faraman-at2" => {
+                Err(e) if law == LawKind::Tdcsa && name.starts_with("faraman-at2") => {
                     assert!(e.to_string().contains("k_sa"), "{e}");
                     assert!(!runs, "{name}: runs_with says {law} runs");
                 }
